@@ -1,0 +1,364 @@
+/*
+ * flexarm_loader.c - FMI 2.0 co-simulation entry library of the flexarm-cosim FMUs (Linux).
+ *
+ * pythonfmu's binary (shipped next to this library as pythonfmu-export.so) runs the Python slave but
+ * leaves the Python C-API symbols unresolved, so only a process that already holds Python can load it.
+ * This library exports the complete FMI 2.0 co-simulation API and forwards every call to that binary,
+ * loaded on the first fmi2Instantiate, after making Python available:
+ *
+ *  - if the process has no Python (no Py_IsInitialized symbol), it loads libpython with RTLD_GLOBAL from
+ *    $FLEXARM_LIBPYTHON, else from LIBPYTHON in resources/flexarm_python.txt, written at build time;
+ *    PYTHONHOME and PYTHONPATH from that file are set only where the environment leaves them unset;
+ *  - it wraps the host's logger: the binary always logs to this library (instantiated with loggingOn),
+ *    which forwards warnings, discards, errors and fatals always and other messages when the host
+ *    enabled logging (fmi2SetDebugLogging categories filter them);
+ *  - status mapping: the Python slaves report an invalid call by logging at fmi2Error and returning
+ *    normally (the instance stays usable), so a call that logged an fmi2Error returns fmi2Error
+ *    unless the binary reported something worse. fmi2Fatal (an unexpected Python exception) is kept.
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* ---- FMI 2.0 types (fmi2TypesPlatform.h, fmi2FunctionTypes.h) ---------------------------------- */
+typedef void *fmi2Component;
+typedef void *fmi2ComponentEnvironment;
+typedef void *fmi2FMUstate;
+typedef unsigned int fmi2ValueReference;
+typedef double fmi2Real;
+typedef int fmi2Integer;
+typedef int fmi2Boolean;
+typedef char fmi2Char;
+typedef const fmi2Char *fmi2String;
+typedef char fmi2Byte;
+#define fmi2True 1
+#define fmi2False 0
+
+typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
+typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
+typedef enum { fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated } fmi2StatusKind;
+
+typedef void (*fmi2CallbackLogger)(fmi2ComponentEnvironment, fmi2String, fmi2Status, fmi2String, fmi2String, ...);
+typedef void *(*fmi2CallbackAllocateMemory)(size_t, size_t);
+typedef void (*fmi2CallbackFreeMemory)(void *);
+typedef void (*fmi2StepFinished)(fmi2ComponentEnvironment, fmi2Status);
+
+typedef struct {
+    fmi2CallbackLogger logger;
+    fmi2CallbackAllocateMemory allocateMemory;
+    fmi2CallbackFreeMemory freeMemory;
+    fmi2StepFinished stepFinished;
+    fmi2ComponentEnvironment componentEnvironment;
+} fmi2CallbackFunctions;
+
+#define FMI2_EXPORT __attribute__((visibility("default")))
+
+/* ---- the forwarded functions: name, parameter list, arguments passed to the inner binary ---------- */
+#define FMI2_FORWARDED(X)                                                                                \
+    X(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,          \
+                            fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime),        \
+      (inst->inner, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime))                 \
+    X(fmi2EnterInitializationMode, (fmi2Component c), (inst->inner))                                    \
+    X(fmi2ExitInitializationMode, (fmi2Component c), (inst->inner))                                     \
+    X(fmi2Terminate, (fmi2Component c), (inst->inner))                                                  \
+    X(fmi2Reset, (fmi2Component c), (inst->inner))                                                      \
+    X(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]),      \
+      (inst->inner, vr, nvr, value))                                                                    \
+    X(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]), \
+      (inst->inner, vr, nvr, value))                                                                    \
+    X(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]), \
+      (inst->inner, vr, nvr, value))                                                                    \
+    X(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]),  \
+      (inst->inner, vr, nvr, value))                                                                    \
+    X(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]), \
+      (inst->inner, vr, nvr, value))                                                                    \
+    X(fmi2SetInteger,                                                                                   \
+      (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]),          \
+      (inst->inner, vr, nvr, value))                                                                    \
+    X(fmi2SetBoolean,                                                                                   \
+      (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]),          \
+      (inst->inner, vr, nvr, value))                                                                    \
+    X(fmi2SetString,                                                                                    \
+      (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]),           \
+      (inst->inner, vr, nvr, value))                                                                    \
+    X(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *state), (inst->inner, state))                    \
+    X(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate state), (inst->inner, state))                     \
+    X(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *state), (inst->inner, state))                   \
+    X(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate state, size_t *size),                  \
+      (inst->inner, state, size))                                                                       \
+    X(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate state, fmi2Byte serializedState[],          \
+                              size_t size),                                                             \
+      (inst->inner, state, serializedState, size))                                                      \
+    X(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte serializedState[], size_t size,         \
+                                fmi2FMUstate *state),                                                   \
+      (inst->inner, serializedState, size, state))                                                      \
+    X(fmi2GetDirectionalDerivative,                                                                     \
+      (fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,                       \
+       const fmi2ValueReference vKnown_ref[], size_t nKnown, const fmi2Real dvKnown[],                  \
+       fmi2Real dvUnknown[]),                                                                           \
+      (inst->inner, vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown, dvUnknown))                    \
+    X(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr,         \
+                                    const fmi2Integer order[], const fmi2Real value[]),                 \
+      (inst->inner, vr, nvr, order, value))                                                             \
+    X(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr,        \
+                                     const fmi2Integer order[], fmi2Real value[]),                      \
+      (inst->inner, vr, nvr, order, value))                                                             \
+    X(fmi2DoStep, (fmi2Component c, fmi2Real currentCommunicationPoint,                                 \
+                   fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint),        \
+      (inst->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint)) \
+    X(fmi2CancelStep, (fmi2Component c), (inst->inner))                                                 \
+    X(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *value), (inst->inner, s, value)) \
+    X(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *value), (inst->inner, s, value)) \
+    X(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Integer *value),              \
+      (inst->inner, s, value))                                                                          \
+    X(fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value),              \
+      (inst->inner, s, value))                                                                          \
+    X(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind s, fmi2String *value),                \
+      (inst->inner, s, value))
+
+#define INNER_LIBRARY "pythonfmu-export.so"
+#define PYTHON_SETTINGS "flexarm_python.txt"
+
+/* ---- the inner binary's entry points ------------------------------------------------------------- */
+#define POINTER_MEMBER(name, params, args) fmi2Status(*name) params;
+static struct {
+    fmi2Component (*fmi2Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String, const fmi2CallbackFunctions *,
+                                     fmi2Boolean, fmi2Boolean);
+    void (*fmi2FreeInstance)(fmi2Component);
+    FMI2_FORWARDED(POINTER_MEMBER)
+} inner;
+
+static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
+static int inner_loaded = 0;
+
+/* ---- one instance ---------------------------------------------------------------------------------- */
+typedef struct {
+    fmi2Component inner;
+    fmi2CallbackFunctions host;      /* the host's callbacks, copied */
+    fmi2CallbackFunctions callbacks; /* handed to the inner binary, which keeps the pointer */
+    int host_logging;
+    size_t n_categories;
+    char **categories;
+    int error_logged; /* the slave logged an fmi2Error during the current call */
+} Instance;
+
+static void free_categories(Instance *inst) {
+    for (size_t i = 0; i < inst->n_categories; i++) free(inst->categories[i]);
+    free(inst->categories);
+    inst->categories = NULL;
+    inst->n_categories = 0;
+}
+
+static int category_enabled(const Instance *inst, fmi2String category) {
+    if (!inst->host_logging) return 0;
+    if (inst->n_categories == 0) return 1;
+    for (size_t i = 0; i < inst->n_categories; i++) {
+        if (strcmp(inst->categories[i], "logAll") == 0) return 1;
+        if (category && strcmp(inst->categories[i], category) == 0) return 1;
+    }
+    return 0;
+}
+
+/* Sends an already formatted message to the host, if it has a logger. */
+static void host_log(const fmi2CallbackFunctions *host, fmi2String name, fmi2Status status, fmi2String category,
+                     fmi2String text) {
+    if (host && host->logger) host->logger(host->componentEnvironment, name, status, category, "%s", text);
+}
+
+static void relay_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
+                         fmi2String message, ...) {
+    Instance *inst = (Instance *)env;
+    va_list args, probe;
+    va_start(args, message);
+    va_copy(probe, args);
+    int length = vsnprintf(NULL, 0, message, probe);
+    va_end(probe);
+    char *text = length < 0 ? NULL : malloc((size_t)length + 1);
+    if (text) vsnprintf(text, (size_t)length + 1, message, args);
+    va_end(args);
+    if (status == fmi2Error) inst->error_logged = 1;
+    if (status >= fmi2Warning || category_enabled(inst, category))
+        host_log(&inst->host, name, status, category, text ? text : message);
+    free(text);
+}
+
+static fmi2Status settle(Instance *inst, fmi2Status status) {
+    return (inst->error_logged && status < fmi2Error) ? fmi2Error : status;
+}
+
+/* ---- locating and loading Python and the inner binary -------------------------------------------- */
+
+/* Decodes a file URI (file:///a%20b, file:/a) into a newly allocated path. */
+static char *uri_to_path(const char *uri) {
+    if (strncmp(uri, "file://", 7) == 0) uri += 7;
+    else if (strncmp(uri, "file:", 5) == 0) uri += 5;
+    char *path = malloc(strlen(uri) + 1), *out = path;
+    if (!path) return NULL;
+    for (const char *p = uri; *p; p++) {
+        unsigned int code;
+        if (p[0] == '%' && p[1] && p[2] && sscanf(p + 1, "%2x", &code) == 1) {
+            *out++ = (char)code;
+            p += 2;
+        } else {
+            *out++ = *p;
+        }
+    }
+    *out = '\0';
+    return path;
+}
+
+/* Value of `key` in the KEY=VALUE file resources/flexarm_python.txt, copied into `value`; 0 if absent. */
+static int python_setting(const char *resources, const char *key, char *value, size_t size) {
+    char file[4096], line[8192];
+    snprintf(file, sizeof file, "%s/%s", resources, PYTHON_SETTINGS);
+    FILE *f = fopen(file, "r");
+    if (!f) return 0;
+    int found = 0;
+    size_t key_length = strlen(key);
+    while (!found && fgets(line, sizeof line, f)) {
+        line[strcspn(line, "\r\n")] = '\0';
+        if (strncmp(line, key, key_length) == 0 && line[key_length] == '=' && line[key_length + 1]) {
+            snprintf(value, size, "%s", line + key_length + 1);
+            found = 1;
+        }
+    }
+    fclose(f);
+    return found;
+}
+
+/* Makes the Python C API available to the inner binary; returns an error text or NULL. */
+static const char *provide_python(const char *resources, char *error, size_t size) {
+    if (dlsym(RTLD_DEFAULT, "Py_IsInitialized")) return NULL;
+    char value[8192];
+    const char *names[] = {"PYTHONHOME", "PYTHONPATH"};
+    for (int i = 0; i < 2; i++)
+        if (!getenv(names[i]) && python_setting(resources, names[i], value, sizeof value))
+            setenv(names[i], value, 0);
+    const char *library = getenv("FLEXARM_LIBPYTHON");
+    if (!library || !*library) {
+        if (!python_setting(resources, "LIBPYTHON", value, sizeof value)) {
+            snprintf(error, size, "no Python in this process and no LIBPYTHON in %s/%s; set FLEXARM_LIBPYTHON "
+                     "to the path of a shared libpython", resources, PYTHON_SETTINGS);
+            return error;
+        }
+        library = value;
+    }
+    if (!dlopen(library, RTLD_NOW | RTLD_GLOBAL)) {
+        snprintf(error, size, "cannot load libpython (%s); set FLEXARM_LIBPYTHON to a shared libpython", dlerror());
+        return error;
+    }
+    return NULL;
+}
+
+/* Loads the inner binary next to this library; returns an error text or NULL. */
+static const char *load_inner(char *error, size_t size) {
+    Dl_info self;
+    char path[4096];
+    if (!dladdr((void *)&load_inner, &self) || !self.dli_fname) {
+        snprintf(error, size, "cannot locate the FMU's binary directory");
+        return error;
+    }
+    const char *slash = strrchr(self.dli_fname, '/');
+    int directory_length = slash ? (int)(slash - self.dli_fname) : 1;
+    snprintf(path, sizeof path, "%.*s/%s", directory_length, slash ? self.dli_fname : ".", INNER_LIBRARY);
+    void *handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!handle) {
+        snprintf(error, size, "cannot load %s: %s", path, dlerror());
+        return error;
+    }
+#define LOAD_SYMBOL(name, params, args) *(void **)&inner.name = dlsym(handle, #name);
+    LOAD_SYMBOL(fmi2Instantiate, , )
+    LOAD_SYMBOL(fmi2FreeInstance, , )
+    FMI2_FORWARDED(LOAD_SYMBOL)
+#define CHECK_SYMBOL(name, params, args) \
+    if (!inner.name) { snprintf(error, size, "%s lacks %s", path, #name); return error; }
+    CHECK_SYMBOL(fmi2Instantiate, , )
+    CHECK_SYMBOL(fmi2FreeInstance, , )
+    FMI2_FORWARDED(CHECK_SYMBOL)
+    return NULL;
+}
+
+static const char *prepare(const char *resources, char *error, size_t size) {
+    const char *problem = NULL;
+    pthread_mutex_lock(&load_lock);
+    if (!inner_loaded) {
+        problem = provide_python(resources, error, size);
+        if (!problem) problem = load_inner(error, size);
+        inner_loaded = problem == NULL;
+    }
+    pthread_mutex_unlock(&load_lock);
+    return problem;
+}
+
+/* ---- exported FMI 2.0 functions ------------------------------------------------------------------ */
+FMI2_EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
+
+FMI2_EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
+
+FMI2_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                                          fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
+                                          fmi2Boolean visible, fmi2Boolean loggingOn) {
+    char error[8192];
+    char *resources = uri_to_path(fmuResourceLocation ? fmuResourceLocation : "");
+    const char *problem = resources ? prepare(resources, error, sizeof error) : "out of memory";
+    free(resources);
+    if (problem) {
+        host_log(functions, instanceName, fmi2Fatal, "logStatusFatal", problem);
+        return NULL;
+    }
+    Instance *inst = calloc(1, sizeof *inst);
+    if (!inst) return NULL;
+    if (functions) inst->host = *functions;
+    inst->callbacks = inst->host;
+    inst->callbacks.logger = relay_logger;
+    inst->callbacks.componentEnvironment = inst;
+    inst->host_logging = loggingOn;
+    inst->inner = inner.fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &inst->callbacks,
+                                        visible, fmi2True);
+    if (!inst->inner) {
+        free(inst);
+        return NULL;
+    }
+    return inst;
+}
+
+FMI2_EXPORT void fmi2FreeInstance(fmi2Component c) {
+    Instance *inst = (Instance *)c;
+    if (!inst) return;
+    inner.fmi2FreeInstance(inst->inner);
+    free_categories(inst);
+    free(inst);
+}
+
+/* Logging is filtered here (the inner binary always logs), so the host's choice stays with the loader. */
+FMI2_EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                                           const fmi2String categories[]) {
+    Instance *inst = (Instance *)c;
+    if (!inst) return fmi2Error;
+    free_categories(inst);
+    inst->host_logging = loggingOn;
+    if (nCategories > 0 && categories) {
+        inst->categories = calloc(nCategories, sizeof *inst->categories);
+        if (!inst->categories) return fmi2Error;
+        for (size_t i = 0; i < nCategories; i++) {
+            inst->categories[i] = strdup(categories[i] ? categories[i] : "");
+            if (!inst->categories[i]) return fmi2Error;
+            inst->n_categories = i + 1;
+        }
+    }
+    return fmi2OK;
+}
+
+#define DEFINE_FORWARDER(name, params, args)          \
+    FMI2_EXPORT fmi2Status name params {              \
+        Instance *inst = (Instance *)c;               \
+        if (!inst) return fmi2Error;                  \
+        inst->error_logged = 0;                       \
+        return settle(inst, inner.name args);         \
+    }
+FMI2_FORWARDED(DEFINE_FORWARDER)
