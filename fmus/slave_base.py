@@ -85,7 +85,9 @@ def base_unit_exponents(unit: str) -> Dict[str, int]:
     The syntax is factors joined by ``.``, optionally one ``/`` with further factors below it, each factor
     a symbol of `_SYMBOL_EXPONENTS` with an optional integer exponent (``rad/s2``, ``kg.m2``, ``1/s``).
     """
-    numerator, _, denominator = unit.partition("/")
+    numerator, slash, denominator = unit.partition("/")
+    if not numerator or (slash and not denominator):
+        raise ValueError(f"unit {unit!r} lacks a numerator or denominator")
     exponents: Dict[str, int] = {}
     for sign, part in ((1, numerator), (-1, denominator)):
         if not part:
@@ -97,8 +99,6 @@ def base_unit_exponents(unit: str) -> Dict[str, int]:
             power = sign * int(match.group(2) or 1)
             for base, exponent in _SYMBOL_EXPONENTS[match.group(1)].items():
                 exponents[base] = exponents.get(base, 0) + power * exponent
-    if not numerator:
-        raise ValueError(f"unit {unit!r} has no numerator")
     return {base: exponents[base] for base in _BASE_UNIT_ORDER if exponents.get(base, 0) != 0}
 
 
