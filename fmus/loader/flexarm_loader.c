@@ -107,6 +107,18 @@ static struct {
 static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
 static int inner_loaded = 0;
 
+/*
+ * At process exit pythonfmu-export.so releases its Python state twice: once in the destructor of its
+ * static shared_ptr and once more in its library destructor (finalizePythonInterpreter), which frees
+ * memory already freed and aborts C hosts ("free(): corrupted unsorted chunks"). Calling
+ * finalizePythonInterpreter from an exit handler registered after the binary was loaded (so it runs
+ * before the binary's static destructors) leaves both later releases with nothing to do. This library
+ * pins itself in memory (RTLD_NODELETE) so that the handler is still there at exit.
+ */
+static void (*inner_finalize)(void);
+
+static void release_python_state(void) { inner_finalize(); }
+
 /* ---- one instance ---------------------------------------------------------------------------------- */
 typedef struct {
     fmi2Component inner;
@@ -251,6 +263,8 @@ static const char *load_inner(char *error, size_t size) {
     CHECK_SYMBOL(fmi2Instantiate, , )
     CHECK_SYMBOL(fmi2FreeInstance, , )
     FMI2_FORWARDED(CHECK_SYMBOL)
+    *(void **)&inner_finalize = dlsym(handle, "finalizePythonInterpreter");
+    if (inner_finalize && dlopen(self.dli_fname, RTLD_NOW | RTLD_NODELETE)) atexit(release_python_state);
     return NULL;
 }
 
