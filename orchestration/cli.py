@@ -1,0 +1,110 @@
+"""The ``flexarm`` command: build the FMUs, run the paper's cases.
+
+Exit codes: 0 the run completed or diverged (divergence is a result); 1 an FMU failed during the
+run (the results up to the failure are written); 2 the run could not start (missing or corrupt
+FMU, unknown variable, bad value, inconsistent options), reported in one line; 130 interrupted
+by Ctrl-C (the results up to that point are written).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+from .build import BuildError, build_fmus
+from .master import FAILED, INTERRUPTED, MASTERS
+from .runner import METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario
+from .scenarios import (CASES, CONTROLLER_MODELS, DEFAULT_MASTER, DEFAULT_OUTPUT_INTERVAL, DEFAULT_STEP,
+                        DEFAULT_STOP_TIME, ENGINES, make_scenario)
+from .system import ConfigurationError
+
+EXIT_OK, EXIT_FAILED, EXIT_CONFIGURATION, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+CSV_HELP = """\
+results.csv: first column "time", then one column per recorded signal named instance.variable
+(every connected output, every plant output, controller e, W_norm, V_norm, and --record); FMI
+names with two indices use a semicolon, plant.delta[1;2] for plant.delta[1,2]. Readable with
+fmpy.util.read_csv. metrics.json: run settings, status, t_end, message and the metrics of
+orchestration.metrics."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(EXIT_CONFIGURATION, f"{self.prog}: error: {message}\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="flexarm", description="NN tip control of a two-link flexible arm, "
+                     "as FMI 2.0 co-simulation units.")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    build = commands.add_parser("build", help="build the FMUs")
+    build.add_argument("--out", type=Path, default=Path("build/fmus"), help="output directory (default build/fmus)")
+
+    run = commands.add_parser("run", help="run one of the paper's cases", epilog=CSV_HELP,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    run.add_argument("--case", type=int, choices=sorted(CASES), required=True,
+                     help="1: no payload, damping 0.2; 2: payload, damping 0.6")
+    run.add_argument("--controller", choices=sorted(CONTROLLER_MODELS), required=True,
+                     help="proposed: eq. (8); lewis: extended Lewis controller, eq. (11)")
+    run.add_argument("--alpha", type=float, help="output redefinition factor (default 1)")
+    run.add_argument("--stop-time", type=float, default=DEFAULT_STOP_TIME, help=f"s (default {DEFAULT_STOP_TIME:g})")
+    run.add_argument("--step", type=float, default=DEFAULT_STEP, help=f"communication step, s (default {DEFAULT_STEP:g})")
+    run.add_argument("--output-interval", type=float,
+                     help=f"time between written rows, a whole number of steps (default {DEFAULT_OUTPUT_INTERVAL:g} "
+                          f"s when it is one, else every step)")
+    run.add_argument("--master", choices=MASTERS, default=DEFAULT_MASTER, help=f"(default {DEFAULT_MASTER})")
+    run.add_argument("--engine", choices=ENGINES, default="cosim", help="(default cosim)")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
+                     help="start value of a parameter, e.g. plant.m_p=0.02 (repeatable)")
+    run.add_argument("--record", action="append", default=[], metavar="NAME",
+                     help="also record instance.variable, e.g. plant.tip_x or plant.delta (repeatable)")
+    run.add_argument("--fmus", type=Path, help="directory of <model>.fmu files to use instead of building them")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--out", type=Path, required=True, help="output directory")
+    return parser
+
+
+def _overrides(items: List[str]):
+    pairs = []
+    for item in items:
+        name, equals, value = item.partition("=")
+        if not equals or not name.strip() or not value.strip():
+            raise ConfigurationError(f"--set {item}: expected NAME=VALUE, e.g. plant.m_p=0.02")
+        pairs.append((name.strip(), value.strip()))
+    return tuple(pairs)
+
+
+def _run(args) -> int:
+    scenario = make_scenario(args.case, args.controller, args.alpha, stop_time=args.stop_time, step=args.step,
+                             output_interval=args.output_interval, master=args.master, engine=args.engine,
+                             overrides=_overrides(args.overrides), record=tuple(args.record))
+    fmus = find_fmus(args.fmus)
+    metrics = run_scenario(scenario, args.out, fmus=fmus, quiet=args.quiet)
+    summary = f"{scenario.name}: {metrics['status']} at t={metrics['t_end']:g} s"
+    print(summary + (f": {metrics['message']}" if metrics["message"] else ""))
+    print(f"wrote {args.out / RESULTS_CSV} and {args.out / METRICS_JSON}")
+    return {FAILED: EXIT_FAILED, INTERRUPTED: EXIT_INTERRUPTED}.get(metrics["status"], EXIT_OK)
+
+
+def _build(args) -> int:
+    for model, path in build_fmus(args.out).items():
+        print(f"{model}: {path}")
+    return EXIT_OK
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return {"run": _run, "build": _build}[args.command](args)
+    except ConfigurationError as e:
+        print(f"flexarm: error: {e}", file=sys.stderr)
+        return EXIT_CONFIGURATION
+    except BuildError as e:
+        print(f"flexarm: error: building the FMUs failed: {e}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

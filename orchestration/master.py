@@ -1,0 +1,262 @@
+"""Master algorithms and the fixed-step co-simulation loop.
+
+Every instance advances from t_k to t_{k+1} = t_0 + (k+1) h (computed from k, so no drift).
+At each communication point the instances are visited in the order of `system.SystemPlan.order`
+(direct-feedthrough order): the inputs of an instance are set from the latest outputs, then its
+outputs are got, so an output that depends directly on an input is read after that input is set.
+
+* ``jacobi``: all instances step from t_k with the inputs set at t_k; then the outputs at
+  t_{k+1} are resolved in one pass as above. Any visiting order gives the same result.
+* ``gauss-seidel``: one sweep per step in that order: set the inputs of an instance from the
+  outputs already at t_{k+1} (instances stepped earlier in the sweep) or still at t_k (the
+  others), step it, get its outputs. An instance after which every consumer of its outputs
+  comes is thus driven by inputs at t_{k+1}; the loop is broken at outputs that do not depend
+  on inputs (for the paper's loop: trajectory and plant first, then the controller).
+
+Both are first-order accurate in h for a closed loop of state-space units and agree as h -> 0.
+
+Hot path: all outputs of all instances live in one ctypes array (the output row, also the CSV
+row), each instance fills its slice with one fmi2GetReal and takes its inputs with one
+fmi2SetReal from a ctypes buffer filled by index; nothing is looked up by name while stepping.
+
+Ends of a run: ``completed``; ``diverged`` when an instance returns fmi2Discard or an output
+becomes non-finite (a result: the rows up to the last consistent point are kept); ``failed``
+when an instance returns fmi2Error or fmi2Fatal (message naming instance, time, FMU log);
+``interrupted`` on Ctrl-C (the loop stops at the end of the current step). In every case the
+last consistent communication point is written to the sink even when it is off the output grid.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import signal
+import threading
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Dict, Iterator, List, Optional, Protocol, Sequence, Tuple
+
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import fmi2Discard, fmi2True
+
+from .fmu_unit import FmuCallError, FmuUnit
+from .system import ConfigurationError, SystemPlan
+
+MASTERS = ("jacobi", "gauss-seidel")
+COMPLETED, DIVERGED, FAILED, INTERRUPTED = "completed", "diverged", "failed", "interrupted"
+
+#: Relative tolerance for "stop time (output interval) is a whole number of steps".
+GRID_RTOL = 1e-9
+
+
+class RowSink(Protocol):
+    """Receives the results of a run, whatever engine computes them."""
+
+    def begin(self, columns: Sequence[str], constants: Dict[str, float]) -> None:
+        """Called once before the first row: the column names (without time) and the inquired values."""
+
+    def row(self, time: float, values: Sequence[float]) -> None:
+        """One output point; `values` follows the columns given to `begin`."""
+
+
+@dataclass
+class Outcome:
+    status: str
+    t_end: float                   # last consistent communication point (the last row written)
+    message: str = ""
+    macro_steps: int = 0           # steps completed
+    constants: Dict[str, float] = field(default_factory=dict)
+    warnings: List[str] = field(default_factory=list)
+
+
+class StopRequest:
+    """Asks the loop to stop at the end of the current step (set on Ctrl-C by `on_sigint`)."""
+
+    def __init__(self):
+        self.requested = False
+
+    @contextmanager
+    def on_sigint(self) -> Iterator["StopRequest"]:
+        """While active, a first Ctrl-C sets `requested`, a second one raises KeyboardInterrupt.
+
+        Signal handlers can only be installed in the main thread; elsewhere Ctrl-C keeps its
+        default behaviour and the loop handles the KeyboardInterrupt itself.
+        """
+        if threading.current_thread() is not threading.main_thread():
+            yield self
+            return
+
+        def handler(signum, frame):
+            self.requested = True
+            signal.signal(signal.SIGINT, previous)
+
+        previous = signal.signal(signal.SIGINT, handler)
+        try:
+            yield self
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+
+def communication_grid(start: float, stop: float, step: float,
+                       output_interval: Optional[float]) -> Tuple[int, int]:
+    """Number of steps and the output decimation (a row every `every` steps).
+
+    The stop time must be a whole number of steps after the start; an explicit output interval
+    a whole number of steps. Without one, rows are written every `step` (every step).
+    """
+    if not (math.isfinite(step) and step > 0):
+        raise ConfigurationError(f"the step must be a positive number, not {step}")
+    if not (math.isfinite(stop) and stop > start):
+        raise ConfigurationError(f"the stop time must be after the start time {start}, not {stop}")
+    n_steps = round((stop - start) / step)
+    if abs(n_steps * step - (stop - start)) > GRID_RTOL * (stop - start):
+        raise ConfigurationError(f"the stop time {stop} is not a whole number of steps of {step}")
+    if output_interval is None:
+        return n_steps, 1
+    every = round(output_interval / step)
+    if every < 1 or abs(every * step - output_interval) > GRID_RTOL * output_interval:
+        raise ConfigurationError(f"the output interval {output_interval} is not a whole number of "
+                                 f"steps of {step}")
+    return n_steps, every
+
+
+def time_label(t: float) -> float:
+    """The communication point as written: t rounded to 12 significant digits (0.3, not 0.30000000000000004)."""
+    return float(f"{t:.12g}")
+
+
+class _Port:
+    """One instance's buffers and bound fmpy functions for the step loop."""
+
+    def __init__(self, unit: FmuUnit, plan_unit, row):
+        comp, set_real, get_real, do_step = unit.io_functions()
+        self.unit = unit
+        n_in, n_out = len(plan_unit.inputs), len(plan_unit.outputs)
+        in_vr = (ctypes.c_uint * n_in)(*[v.valueReference for v, _ in plan_unit.inputs])
+        in_buf = (ctypes.c_double * n_in)()
+        out_vr = (ctypes.c_uint * n_out)(*[v.valueReference for v in plan_unit.outputs])
+        out_view = (ctypes.c_double * n_out).from_buffer(row, plan_unit.offset * ctypes.sizeof(ctypes.c_double))
+        feeds = tuple(enumerate(source for _, source in plan_unit.inputs))
+
+        def push():
+            for i, j in feeds:
+                in_buf[i] = row[j]
+            set_real(comp, in_vr, n_in, in_buf)
+
+        def fetch():
+            get_real(comp, out_vr, n_out, out_view)
+
+        def step(t, h):
+            do_step(comp, t, h, fmi2True)
+
+        nothing = lambda: None  # noqa: E731 - an instance without inputs or outputs skips the call
+        self.push = push if n_in else nothing
+        self.fetch = fetch if n_out else nothing
+        self.step = step
+
+
+def simulate(plan: SystemPlan, *, master: str, stop_time: float, step: float,
+             output_interval: Optional[float], sink: RowSink, progress, stop: StopRequest) -> Outcome:
+    """Instantiate, initialize and step the system of `plan`, writing rows to `sink`.
+
+    Raises ConfigurationError for anything that goes wrong before the first step (loading,
+    start values the FMUs reject, initialization); everything later is reported in the Outcome.
+    """
+    if master not in MASTERS:
+        raise ConfigurationError(f"unknown master algorithm '{master}' (choose from {', '.join(MASTERS)})")
+    n_steps, every = communication_grid(plan.start_time, stop_time, step, output_interval)
+    units = [FmuUnit(u.name, u.path, u.description) for u in plan.units]
+    try:
+        constants = _set_up(plan, units, stop_time)
+        sink.begin(plan.columns, constants)
+        row = (ctypes.c_double * len(plan.columns))()
+        ports = [_Port(units[i], plan.units[i], row) for i in plan.order]
+        outcome = _run(ports, row, plan.columns, plan.start_time, step, n_steps, every,
+                       master == "gauss-seidel", sink, progress, stop)
+        outcome.constants = constants
+    finally:
+        problems = [p for unit in units for p in unit.close()]
+    outcome.warnings = [w for unit in units for w in unit.warnings()] + problems
+    return outcome
+
+
+def _set_up(plan: SystemPlan, units: List[FmuUnit], stop_time: float) -> Dict[str, float]:
+    """Instantiate every unit, apply its start values, initialize; return the inquired values."""
+    for unit, plan_unit in zip(units, plan.units):
+        try:
+            unit.instantiate()
+        except Exception as e:  # fmpy raises plain exceptions for a missing binary or a failed instantiate
+            raise ConfigurationError(f"cannot load {unit.path} (instance '{unit.name}'): {e}") from None
+        try:
+            unit.set_values(plan_unit.values)
+        except FmuCallError as e:
+            raise ConfigurationError(f"{unit.name} rejected a start value: {e}") from None
+    for unit in units:
+        try:
+            unit.initialize(plan.start_time, stop_time)
+        except FmuCallError as e:
+            raise ConfigurationError(f"{unit.name} failed to initialize: {e}") from None
+    return {name: units[i].read_real(variable) for name, i, variable in plan.inquire}
+
+
+def _run(ports: List[_Port], row, columns: Sequence[str], t0: float, h: float, n_steps: int,
+         every: int, gauss_seidel: bool, sink: RowSink, progress, stop: StopRequest) -> Outcome:
+    nbytes = ctypes.sizeof(row)
+    prev = (ctypes.c_double * len(row))()
+    isfinite, memmove = math.isfinite, ctypes.memmove
+    write = sink.row
+    port, when, k, written = ports[0], t0, 0, 0
+
+    def ended(status: str, message: str) -> Outcome:
+        """End during step k: t_k is the last consistent point; write its row (kept in `prev`) if needed."""
+        if written < k:
+            write(time_label(t0 + k * h), prev)
+        return Outcome(status, time_label(t0 + k * h), message, k)
+
+    try:
+        for port in ports:
+            port.push()
+            port.fetch()
+        if not isfinite(sum(row)):
+            return Outcome(DIVERGED, time_label(t0), _non_finite(row, columns, t0), 0)
+        write(time_label(t0), row)
+        for k in range(n_steps):
+            t = t0 + k * h
+            t_next = t0 + (k + 1) * h
+            memmove(prev, row, nbytes)
+            when = t
+            if gauss_seidel:
+                for port in ports:
+                    port.push()
+                    port.step(t, h)
+                    port.fetch()
+            else:
+                for port in ports:
+                    port.step(t, h)
+                when = t_next
+                for port in ports:
+                    port.push()
+                    port.fetch()
+            if not isfinite(sum(row)):
+                return ended(DIVERGED, _non_finite(row, columns, t_next))
+            if (k + 1) % every == 0 or k + 1 == n_steps or stop.requested:
+                write(time_label(t_next), row)
+                written = k + 1
+                progress.update(t_next)
+                if stop.requested:
+                    return Outcome(INTERRUPTED, time_label(t_next),
+                                   f"interrupted by the user at t={time_label(t_next)} s", k + 1)
+        return Outcome(COMPLETED, time_label(t0 + n_steps * h), "", n_steps)
+    except FMICallException as e:
+        error = port.unit.fault(e.function, e.status, time_label(when))
+        return ended(DIVERGED if e.status == fmi2Discard else FAILED, str(error))
+    except KeyboardInterrupt:
+        # no handler installed (not the main thread): the rows already written are what is kept
+        return Outcome(INTERRUPTED, time_label(t0 + written * h), "interrupted by the user", written)
+    finally:
+        progress.close()
+
+
+def _non_finite(row, columns: Sequence[str], t: float) -> str:
+    bad = [c for c, v in zip(columns, row) if not math.isfinite(v)]
+    what = ", ".join(bad[:5]) if bad else "the outputs (sum overflows)"
+    return f"{what} became non-finite at t={time_label(t)} s"
