@@ -1,10 +1,13 @@
-"""Desired tip trajectories: the paper's profile of section 5 and the other selectable profiles."""
+"""Desired tip trajectories: the paper's profile of section 5 and the other selectable profiles,
+as a plain module and as the TipTrajectory FMU."""
 
 import math
 
 import numpy as np
 import pytest
+from fmpy import simulate_fmu
 
+from fmpy_host import FmpyInstance, status_of
 from fmus.reference.trajectory import PAPER, PAPER_T_SWITCH, QUINTIC, SINUSOID, STEP, Trajectory
 
 
@@ -81,3 +84,55 @@ def test_derivatives_are_consistent(traj):
 def test_invalid_trajectory_parameters_are_rejected(kwargs):
     with pytest.raises(ValueError):
         Trajectory(**kwargs)
+
+
+OUTPUTS = [f"{name}[{i}]" for name in ("y_d", "y_d_dot", "y_d_ddot") for i in (1, 2)]
+
+
+def fmu_outputs(result):
+    return [np.array([result[f"{name}[1]"], result[f"{name}[2]"]]) for name in ("y_d", "y_d_dot", "y_d_ddot")]
+
+
+def test_trajectory_fmu_follows_the_paper_profile(fmu_dir):
+    result = simulate_fmu(str(fmu_dir["TipTrajectory"]), start_time=0.0, stop_time=8.0, output_interval=0.01,
+                          output=OUTPUTS)
+    t = result["time"]
+    assert t[0] == 0.0 and t[-1] == pytest.approx(8.0)
+    y, dy, ddy = fmu_outputs(result)
+    before, after = t < 3 * math.pi / 2, t >= 3 * math.pi / 2
+    assert before.sum() > 400 and after.sum() > 300
+    np.testing.assert_allclose(y[:, before], [np.sin(t[before]), np.cos(t[before])], atol=1e-12)
+    np.testing.assert_allclose(dy[:, before], [np.cos(t[before]), -np.sin(t[before])], atol=1e-12)
+    np.testing.assert_allclose(ddy[:, before], [-np.sin(t[before]), -np.cos(t[before])], atol=1e-12)
+    np.testing.assert_allclose(y[0, after], -1.0, atol=1e-12)
+    np.testing.assert_allclose(y[1, after], 0.0, atol=1e-12)
+    assert not dy[:, after].any() and not ddy[:, after].any()
+
+
+@pytest.mark.parametrize("start_values", [
+    {"profile": QUINTIC, "t_switch": 1.5, "amplitude[1]": 0.4, "amplitude[2]": -0.7},
+    {"profile": STEP, "t_switch": 0.75, "amplitude[1]": 0.2, "amplitude[2]": 0.1},
+    {"profile": SINUSOID, "t_switch": 2.0, "amplitude[1]": 0.3, "frequency[1]": 0.8, "phase[2]": 1.0},
+], ids=["quintic", "step", "sinusoid"])
+def test_trajectory_fmu_profiles_match_the_plain_module(fmu_dir, start_values):
+    result = simulate_fmu(str(fmu_dir["TipTrajectory"]), start_time=0.5, stop_time=3.0, output_interval=0.05,
+                          start_values=start_values, output=OUTPUTS)
+    assert result["time"][0] == 0.5            # outputs computed at the start time too
+    kwargs = dict(profile=start_values["profile"], t_switch=start_values["t_switch"])
+    for name in ("amplitude", "frequency", "phase"):       # the FMU's defaults are the paper's values
+        default = getattr(Trajectory(), name)
+        kwargs[name] = [start_values.get(f"{name}[{i}]", default[i - 1]) for i in (1, 2)]
+    expected = Trajectory(**kwargs).evaluate(result["time"])
+    for got, want in zip(fmu_outputs(result), expected):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("setter, name, value", [("setInteger", "profile", 4), ("setReal", "t_switch", 0.0),
+                                                 ("setReal", "frequency[2]", -1.0),
+                                                 ("setReal", "amplitude[1]", math.nan)])
+def test_trajectory_fmu_rejects_bad_parameters(fmu_dir, tmp_path, setter, name, value):
+    instance = FmpyInstance(fmu_dir["TipTrajectory"], tmp_path)
+    assert status_of(getattr(instance.slave, setter), [instance.vr(name)], [value]) == 3     # fmi2Error
+    errors = [message for status, _, message in instance.messages if status == 3]
+    assert errors and name in errors[-1]
+    instance.close()

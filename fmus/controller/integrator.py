@@ -9,10 +9,11 @@ with the classic fourth-order Runge-Kutta method on substeps dt chosen before ea
 where rate_bound (see ``NNTuningLaw.rate_bound``) is an upper bound of the spectral radius of the
 Jacobian df/dz. RK4 is stable for |lambda dt| < 2.78; at |lambda dt| <= 0.25 its relative error per
 substep on a mode exp(lambda t) is below 0.25^5 / 120 < 1e-5, and the bound over-estimates |lambda|,
-so the learning dynamics are resolved whatever the gains and signal sizes: at the paper's start of
-run (y_d(0) = (0, 1), arm at rest at zero) the proposed law (E = Q = 90) has a bound near 110 1/s
-and runs on the max_substep cap, while Lewis's law (F = G = 1000, ||r|| about 10) has a bound near
-3e4 1/s and takes substeps of about 1e-5 s until its filtered error has decayed.
+so the learning dynamics are resolved whatever the gains and signal sizes. For the paper's start of
+run (zero weights, y_d(0) = (0, 1), arm at rest at zero) the bound is about 55 1/s for the proposed
+law (E = Q = 90), which then runs on the max_substep cap (default 1 ms, one substep per default
+communication step, |lambda dt| <= 0.06), and about 2.6e4 1/s for Lewis's law (F = G = 1000,
+||r|| about 10), which takes substeps of about 1e-5 s until its filtered error has decayed.
 """
 
 import math

@@ -1,15 +1,15 @@
 """Torques and weight tuning laws of the two NN tip controllers of the paper.
 
 Both controllers feed the network of :mod:`.nn` with x = [1, e, e_dot, y_d, y_d_dot, y_d_ddot] and
-share one structure, written here once in terms of a training signal s (2-vector):
+share one structure, written here once in terms of a training signal q (2-vector):
 
     tau   = W^T sigma_hat(V^T x) + robust term
-    W_dot = Gamma_W (sigma_hat - sigma_hat' V^T x) s^T - leak_W W
-    V_dot = Gamma_V x (sigma_hat'^T W s)^T             - leak_V V
+    W_dot = Gamma_W (sigma_hat - sigma_hat' V^T x) q^T - leak_W W
+    V_dot = Gamma_V x (sigma_hat'^T W q)^T             - leak_V V
 
-* :class:`ProposedLaw` (section 4, Theorem 1): s = e, robust term Kp sgn(e) (eq. 8), Gamma_W = E,
+* :class:`ProposedLaw` (section 4, Theorem 1): q = e, robust term Kp sgn(e) (eq. 8), Gamma_W = E,
   Gamma_V = Q, no leakage (eq. 9, 10; note x e^T W^T sigma_hat' = x (sigma_hat'^T W e)^T).
-* :class:`LewisLaw` (section 5, eq. 11 and the laws after it): s = r = e_dot + Lambda e,
+* :class:`LewisLaw` (section 5, eq. 11 and the laws after it): q = r = e_dot + Lambda e,
   robust term Kv r - v with v = -Kz (||Z||_F + Zm) r, Gamma_W = F, Gamma_V = G, leakage
   leak_W = kappa F ||r||, leak_V = kappa G ||r|| (kappa is the paper's k).
 
@@ -29,10 +29,6 @@ import math
 import numpy as np
 
 from .nn import N_INPUTS, N_JOINTS, WeightLayout
-
-# Bound shared by |d/da s(1-s)| (max 1/(6 sqrt 3)), |d/da (s - s(1-s) a)| (max about 0.16) and
-# s(1-s) itself (max 1/4), for the sigmoid s(a) on the whole real line.
-_SIGMOID_SLOPE_BOUND = 0.25
 
 
 def _joint_vector(name, value):
@@ -143,20 +139,28 @@ class NNTuningLaw:
         return tau, dz
 
     def rate_bound(self, z, e, e_dot, y_d, y_d_dot, y_d_ddot):
-        """Upper bound (1/s) of the spectral radius of d(dz/dt)/dz with the inputs held.
+        """Upper bound (1/s) of the spectral radius of the Jacobian d(dz/dt)/dz at z, inputs held.
 
-        Sum of the norms of the Jacobian blocks, each bounded with the sigmoid slopes <= 1/4:
-        dW_dot/dV <= Gamma_W ||s|| ||x|| / 4, dV_dot/dW <= Gamma_V ||x|| ||s|| / 4,
-        dV_dot/dV <= Gamma_V ||x||^2 max_j |(W_1 s)_j| / 4 + leak_V (W_1: W without its bias row), dW_dot/dW = leak_W.
+        The sum of the norms of the Jacobian blocks, with a = V^T x, sigmoid outputs s, training
+        signal q, W_1 = W without its bias row, d = s (1 - s) and g = s - d a:
+        ||dW_dot/dV|| = Gamma_W ||q|| ||x|| max_j |g'(a_j)|,   g' = -a d (1 - 2 s),
+        ||dV_dot/dW|| <= Gamma_V ||x|| ||q|| max_j d_j,
+        ||dV_dot/dV|| <= Gamma_V ||x||^2 max_j |d'(a_j) (W_1 q)_j| + leak_V,   d' = d (1 - 2 s),
+        ||dW_dot/dW|| = leak_W.
         """
         x = self._nn_input(e, e_dot, y_d, y_d_dot, y_d_ddot)
         signal = self.training_signal(e, e_dot)
-        W1 = z[N_JOINTS:self._n_w].reshape(self.h, N_JOINTS)   # W without its bias row
+        a = x @ z[self._n_w:].reshape(N_INPUTS, self.h)
+        s = 1.0 / (1.0 + np.exp(-a))
+        d = s * (1.0 - s)
+        d_prime = d * (1.0 - 2.0 * s)
+        W1 = z[N_JOINTS:self._n_w].reshape(self.h, N_JOINTS)
         norm_x = math.sqrt(x @ x)
-        norm_s = math.sqrt(signal @ signal)
+        norm_q = math.sqrt(signal @ signal)
         leak_w, leak_v = self.leakage(signal)
-        return (_SIGMOID_SLOPE_BOUND * norm_x * (norm_s * (self.gamma_w + self.gamma_v)
-                                                 + self.gamma_v * norm_x * float(np.max(np.abs(W1 @ signal))))
+        return (norm_x * (self.gamma_w * norm_q * float(np.max(np.abs(a * d_prime)))
+                          + self.gamma_v * norm_q * float(np.max(d))
+                          + self.gamma_v * norm_x * float(np.max(np.abs(d_prime * (W1 @ signal)))))
                 + leak_w + leak_v)
 
 

@@ -35,9 +35,9 @@ class Trajectory:
             raise ValueError(f"t_switch must be finite and > 0, got {t_switch!r}")
         self.profile = int(profile)
         self.t_switch = float(t_switch)
-        self.amplitude = np.asarray(amplitude, dtype=float).reshape(2)
-        self.frequency = np.asarray(frequency, dtype=float).reshape(2)
-        self.phase = np.asarray(phase, dtype=float).reshape(2)
+        self.amplitude = np.array(amplitude, dtype=float).reshape(2)
+        self.frequency = np.array(frequency, dtype=float).reshape(2)
+        self.phase = np.array(phase, dtype=float).reshape(2)
         if self.profile == PAPER:
             self.amplitude = np.ones(2)
             self.frequency = np.full(2, 0.5 / math.pi)

@@ -1,0 +1,154 @@
+"""Co-simulation slaves of the two NN tip controllers.
+
+Both read the arm's redefined tip angles y and rates y_dot and the desired trajectory, and output the
+joint torques. The torque has direct feedthrough: it is computed whenever it is read, from the
+weights at the current communication point and the inputs as currently set. The weights are the
+controller's continuous states; ``fmi2DoStep`` integrates their tuning ODE over the step with the
+inputs held at the values set before the call (see :mod:`.integrator`).
+"""
+
+from pythonfmu.enums import Fmi2Status
+
+from ..slave_base import FlexarmSlave
+from .integrator import DEFAULT_MAX_SUBSTEP, integrate_weights
+from .laws import LewisLaw, ProposedLaw
+
+_INPUTS = ("y", "y_dot", "y_d", "y_d_dot", "y_d_ddot")
+
+
+class _NNControllerSlave(FlexarmSlave):
+    """Variables and stepping common to both controllers; subclasses declare their gains and build
+    their law in `make_law`."""
+
+    default_experiment = dict(start_time=0.0, stop_time=20.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.declare("y", "input", shape=(2,), unit="rad", start=0.0,
+                     description="Redefined tip angle y = theta + alpha d / l of link {i} (measured)")
+        self.declare("y_dot", "input", shape=(2,), unit="rad/s", start=0.0,
+                     description="Rate of the redefined tip angle of link {i} (measured)")
+        self.declare("y_d", "input", shape=(2,), unit="rad", start=0.0,
+                     description="Desired tip angle of link {i}")
+        self.declare("y_d_dot", "input", shape=(2,), unit="rad/s", start=0.0,
+                     description="Desired tip angular rate of link {i}")
+        self.declare("y_d_ddot", "input", shape=(2,), unit="rad/s2", start=0.0,
+                     description="Desired tip angular acceleration of link {i}")
+        self.declare_gains()
+        self.declare("h", "parameter", kind=int, start=5, min=1,
+                     description="Number of hidden neurons of the NN (paper: 5)")
+        self.declare("tau_max", "parameter", unit="N.m", start=0.0, min=0.0,
+                     description="Limit of each torque, |tau_i| <= tau_max; 0 means no limit (not in the paper)")
+        self.declare("seed", "parameter", kind=int, start=0, min=0,
+                     description="Seed of the random initial weights (used when init_scale > 0)")
+        self.declare("init_scale", "parameter", unit="1", start=0.0, min=0.0,
+                     description="Initial weights uniform in [-init_scale, init_scale]; 0 gives the "
+                                 "paper's zero initial weights")
+        self.declare("max_substep", "parameter", unit="s", start=DEFAULT_MAX_SUBSTEP, min=1e-9,
+                     description="Longest RK4 substep of the weight tuning ODE within a communication step "
+                                 "(shorter substeps are taken when the learning dynamics are faster)")
+        self.declare("tau", "output", shape=(2,), unit="N.m", depends_on=_INPUTS, getter=self._torque_at,
+                     description="Control torque at joint {i}")
+        self.declare("e", "output", shape=(2,), unit="rad", depends_on=("y", "y_d"), getter=self._error_at,
+                     description="Tip tracking error e = y_d - y of link {i} (eq. 6)")
+        self.declare("W_norm", "output", unit="1",
+                     description="Frobenius norm of the hidden-to-output weights W")
+        self.declare("V_norm", "output", unit="1",
+                     description="Frobenius norm of the input-to-hidden weights V")
+        self.law = None
+        self.weights = None
+
+    def declare_gains(self):
+        """Declare the controller's gain parameters."""
+        raise NotImplementedError
+
+    def make_law(self):
+        """The tuning law built from the current parameter values (ValueError if they are invalid)."""
+        raise NotImplementedError
+
+    def _law_and_weights(self):
+        """The law and weights in use; before initialization, those the current parameters give."""
+        if self.law is not None:
+            return self.law, self.weights
+        try:
+            law = self.make_law()
+        except ValueError as error:
+            self.reject(f"{type(self).__name__}: {error}")
+        return law, law.initial_state()
+
+    def _controller_inputs(self):
+        """(e, e_dot, y_d, y_d_dot, y_d_ddot) from the current inputs (eq. 6, 7)."""
+        return (self.y_d - self.y, self.y_d_dot - self.y_dot, self.y_d.copy(), self.y_d_dot.copy(),
+                self.y_d_ddot.copy())
+
+    def _torque_at(self, index):
+        law, weights = self._law_and_weights()
+        return law.torque(weights, *self._controller_inputs())[index]
+
+    def _error_at(self, index):
+        return self.y_d[index] - self.y[index]
+
+    def on_initialize(self):
+        self.law, self.weights = self._law_and_weights()
+        self.W_norm, self.V_norm = self.law.weight_norms(self.weights)
+
+    def advance(self, t, h):
+        weights = integrate_weights(self.law, self.weights, h, self._controller_inputs(), self.max_substep)
+        if weights is None:
+            self.log(f"{type(self).__name__}: the NN weights diverged in the step from t = {t!r} s "
+                     f"(step discarded, weights kept at t = {t!r} s)", Fmi2Status.discard)
+            return False
+        self.weights = weights
+        self.W_norm, self.V_norm = self.law.weight_norms(weights)
+        return True
+
+
+class NNTipController(_NNControllerSlave):
+    """Proposed NN tip controller without filtered error (eq. 8-10)."""
+
+    description = ("NN tip-position controller of a two-link flexible arm without filtered error "
+                   "(Tang, Sun, Sun, Hu, IJCAS 2006, eq. 8-10): tau = W^T sigma(V^T x) + Kp sgn(e), "
+                   "x = [1, e, e_dot, y_d, y_d_dot, y_d_ddot]")
+
+    def declare_gains(self):
+        self.declare("Kp", "parameter", shape=(2,), unit="N.m", start=160.0, min=0.0,
+                     description="Robust gain Kp of joint {i}, R = Kp sgn(e) (eq. 8; paper: 160)")
+        self.declare("E", "parameter", unit="1", start=90.0, min=0.0,
+                     description="Learning rate E of the hidden-to-output weights W (eq. 9; paper: 90)")
+        self.declare("Q", "parameter", unit="1", start=90.0, min=0.0,
+                     description="Learning rate Q of the input-to-hidden weights V (eq. 10; paper: 90)")
+        self.declare("phi", "parameter", unit="rad", start=0.0, min=0.0,
+                     description="Boundary layer: sgn(e) is replaced by sat(e / phi) when phi > 0; "
+                                 "0 keeps the paper's sgn")
+
+    def make_law(self):
+        return ProposedLaw(Kp=self.Kp, E=self.E, Q=self.Q, h=self.h, phi=self.phi, tau_max=self.tau_max,
+                           seed=self.seed, init_scale=self.init_scale)
+
+
+class LewisNNController(_NNControllerSlave):
+    """Lewis's filtered-error NN controller extended to the flexible arm (eq. 11)."""
+
+    description = ("Filtered-error NN tip-position controller of a two-link flexible arm after Lewis "
+                   "(Tang, Sun, Sun, Hu, IJCAS 2006, eq. 11): tau = W^T sigma(V^T x) + Kv r - v, "
+                   "r = e_dot + Lambda e")
+
+    def declare_gains(self):
+        self.declare("Kv", "parameter", shape=(2,), unit="N.m.s/rad", start=10.0, min=0.0,
+                     description="Gain Kv of the filtered error at joint {i} (eq. 11; paper: 10)")
+        self.declare("Lambda", "parameter", shape=(2,), unit="1/s", start=10.0, min=0.0,
+                     description="Filter gain Lambda of joint {i}, r = e_dot + Lambda e (paper: 10)")
+        self.declare("F", "parameter", unit="1", start=1000.0, min=0.0,
+                     description="Learning rate F of the hidden-to-output weights W (paper: 1000)")
+        self.declare("G", "parameter", unit="1", start=1000.0, min=0.0,
+                     description="Learning rate G of the input-to-hidden weights V (paper: 1000)")
+        self.declare("kappa", "parameter", unit="1", start=1.0, min=0.0,
+                     description="Leakage factor k of the tuning laws, -k F ||r|| W and -k G ||r|| V (paper: 1)")
+        self.declare("Kz", "parameter", unit="N.m.s/rad", start=0.1, min=0.0,
+                     description="Robust gain Kz, v = -Kz (||Z||_F + Zm) r (paper: 0.1)")
+        self.declare("Zm", "parameter", unit="1", start=1000.0, min=0.0,
+                     description="Bound Zm of the ideal weights in the robust term (paper: 1000)")
+
+    def make_law(self):
+        return LewisLaw(Kv=self.Kv, Lambda=self.Lambda, F=self.F, G=self.G, kappa=self.kappa, Kz=self.Kz,
+                        Zm=self.Zm, h=self.h, tau_max=self.tau_max, seed=self.seed, init_scale=self.init_scale)
