@@ -192,21 +192,16 @@ def build_fmus(out_dir: Path = Path("build/fmus"), force: bool = False) -> Dict[
     """Build every FMU of `FMU_REGISTRY` into `out_dir`; returns {model: path}.
 
     Unless `force`, FMUs already built from identical sources (see `source_digest`) are kept.
-    Models whose module does not exist yet are skipped with a warning.
     """
     out_dir = Path(out_dir)
-    available = [(model, module) for model, module in FMU_REGISTRY if _module_file(FMUS_DIR, module).is_file()]
-    for model, module in FMU_REGISTRY:
-        if (model, module) not in available:
-            warnings.warn(f"{model} not built: module {module} does not exist yet")
-    models = [model for model, _ in available]
+    models = [model for model, _ in FMU_REGISTRY]
     digest = source_digest()
     if force or not _stamp_current(out_dir, digest, models):
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / STAMP).unlink(missing_ok=True)
         with tempfile.TemporaryDirectory(prefix="flexarm_loader_") as work:
             loader = compile_loader(Path(work))
-            for model, module in available:
+            for model, module in FMU_REGISTRY:
                 build_fmu(model, module, out_dir, loader)
         (out_dir / STAMP).write_text(digest)
     return {model: out_dir / f"{model}.fmu" for model in models}

@@ -77,12 +77,22 @@ def test_demo_fmu_in_c_host(c_host, demo_fmu, tmp_path):
     assert "gain = 11.0 rejected" in messages and "fixed parameter" in messages
 
 
+def _nudged_start(variable, k: int) -> float:
+    """The start value plus 0.1 (k + 1) for the k-th input, unless that leaves [min, max]: small, legal
+    and different inputs, so that errors between them are not zero."""
+    value = float(variable.start) + 0.1 * (k + 1)
+    inside = (variable.min is None or value >= float(variable.min)) and \
+        (variable.max is None or value <= float(variable.max))
+    return value if inside else float(variable.start)
+
+
 def test_project_fmus_in_c_host(c_host, fmu_dir, tmp_path):
-    """Every project FMU, inputs at their start values, all Real outputs, against fmpy."""
+    """Every project FMU, inputs slightly off their start values, all Real outputs, against fmpy."""
     for model, fmu in fmu_dir.items():
         description = read_model_description(str(fmu))
-        inputs = [(v.valueReference, float(v.start)) for v in description.modelVariables
-                  if v.causality == "input" and v.type == "Real"]
+        real_inputs = [v for v in description.modelVariables if v.causality == "input" and v.type == "Real"]
+        inputs = [(v.valueReference, _nudged_start(v, k)) for k, v in enumerate(real_inputs)]
         outputs = [v.valueReference for v in description.modelVariables
                    if v.causality == "output" and v.type == "Real"]
-        _compare_with_fmpy(c_host, fmu, tmp_path / model, inputs, outputs)
+        rows, _ = _compare_with_fmpy(c_host, fmu, tmp_path / model, inputs, outputs)
+        assert np.ptp(np.array(rows)[:, 2:], axis=0).max() > 0.0, f"{model}: outputs never change"

@@ -1,0 +1,105 @@
+"""orchestration.build: archive layout, reproducibility, staleness, and the project's FMUs."""
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import pytest
+from fmpy.validation import validate_fmu
+
+from fmpy_host import FmpyInstance
+from orchestration import build
+from orchestration.build import BuildError, FMU_REGISTRY, build_fmu, build_fmus, compile_loader, ensure_fmus
+
+TESTS_DIR = Path(__file__).resolve().parent
+DEMO = dict(extra_modules={"demo_slave.py": TESTS_DIR / "demo_slave.py"})
+
+
+def test_archive_layout(demo_fmu):
+    with zipfile.ZipFile(demo_fmu) as archive:
+        names = archive.namelist()
+        assert names == sorted(names)
+        assert {info.date_time for info in archive.infolist()} == {build.ZIP_DATE}
+        assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
+        assert archive.read("resources/requirements.txt") == b"numpy>=1.24\n"
+        settings = archive.read("resources/flexarm_python.txt").decode().splitlines()
+        assert [line.split("=")[0] for line in settings] == ["LIBPYTHON", "PYTHONHOME", "PYTHONPATH"]
+        loader = archive.read("binaries/linux64/DemoSlave.so")
+        assert loader.startswith(b"\x7fELF") and b"pythonfmu-export.so" in loader
+        assert archive.read("binaries/linux64/pythonfmu-export.so") != loader
+        package = build.package_name("DemoSlave")
+        assert package == "flexarm_DemoSlave_0_1_0"
+        assert f"resources/{package}/slave_base.py" in names and f"resources/{package}/demo_slave.py" in names
+        assert archive.read("resources/slavemodule.txt").decode().strip() == "flexarm_DemoSlave_slave"
+        script = archive.read("resources/flexarm_DemoSlave_slave.py").decode()
+        assert f"from {package}.demo_slave import DemoSlave as _Model" in script
+
+
+def test_build_is_reproducible(tmp_path, monkeypatch):
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "1700000000")
+    loader = compile_loader(tmp_path)
+    first = build_fmu("DemoSlave", "fmus.demo_slave", tmp_path / "a", loader, **DEMO).read_bytes()
+    second = build_fmu("DemoSlave", "fmus.demo_slave", tmp_path / "b", loader, **DEMO).read_bytes()
+    assert first == second
+    assert not [p for p in (tmp_path / "a").iterdir() if p.name != "DemoSlave.fmu"]
+
+
+def test_missing_module_is_an_error(tmp_path):
+    with pytest.raises(BuildError, match="does not exist"):
+        build_fmu("Nothing", "fmus.no_such_module", tmp_path, loader=None)
+
+
+def test_without_compiler_pythonfmu_binary_is_kept(tmp_path, monkeypatch):
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setattr(build.shutil, "which", lambda name: None)
+    with pytest.warns(UserWarning, match="no C compiler"):
+        assert compile_loader(tmp_path) is None
+    fmu = build_fmu("DemoSlave", "fmus.demo_slave", tmp_path, None, **DEMO)
+    with zipfile.ZipFile(fmu) as archive:
+        assert "binaries/linux64/pythonfmu-export.so" not in archive.namelist()
+        assert archive.read("binaries/linux64/DemoSlave.so") == \
+            (Path(build.pythonfmu.__file__).parent / "resources/binaries/linux64/libpythonfmu-export.so").read_bytes()
+
+
+def test_ensure_fmus_rebuilds_only_when_missing_or_stale(tmp_path, monkeypatch):
+    built = []
+
+    def fake_build(model, module, out_dir, loader, extra_modules={}):
+        built.append(model)
+        (out_dir / f"{model}.fmu").write_bytes(b"fmu")
+        return out_dir / f"{model}.fmu"
+
+    monkeypatch.setattr(build, "FMU_REGISTRY", (("Base", "fmus.slave_base"),))
+    monkeypatch.setattr(build, "build_fmu", fake_build)
+    assert ensure_fmus(tmp_path) == {"Base": tmp_path / "Base.fmu"}
+    ensure_fmus(tmp_path)
+    assert built == ["Base"]
+    (tmp_path / build.STAMP).write_text("sources changed")
+    ensure_fmus(tmp_path)
+    (tmp_path / "Base.fmu").unlink()
+    ensure_fmus(tmp_path)
+    build_fmus(tmp_path, force=True)
+    assert built == ["Base"] * 4
+
+
+def test_every_registered_fmu_is_built_and_valid(fmu_dir):
+    assert sorted(fmu_dir) == sorted(model for model, _ in FMU_REGISTRY)
+    for model, fmu in fmu_dir.items():
+        assert validate_fmu(str(fmu)) == [], model
+        root = ET.fromstring(zipfile.ZipFile(fmu).read("modelDescription.xml"))
+        assert root.find("CoSimulation").get("modelIdentifier") == model
+        assert root.find("DefaultExperiment") is not None
+        for variable in root.find("ModelVariables"):
+            assert variable.get("description"), (model, variable.get("name"))
+            real = variable.find("Real")
+            assert real is None or real.get("unit"), (model, variable.get("name"))
+
+
+def test_project_fmus_share_one_process(fmu_dir, tmp_path):
+    """Each FMU carries its own package copy, so all of them run side by side in one Python process."""
+    instances = [FmpyInstance(fmu, tmp_path, instance_name=model) for model, fmu in fmu_dir.items()]
+    for fmu in instances:
+        fmu.initialize(float(fmu.model_description.defaultExperiment.startTime or 0.0))
+        fmu.slave.doStep(float(fmu.model_description.defaultExperiment.startTime or 0.0),
+                         float(fmu.model_description.defaultExperiment.stepSize))
+    for fmu in instances:
+        fmu.close()
