@@ -212,11 +212,14 @@ class FlexarmSlave(Fmi2Slave):
         self._declared[name] = causality
         new_scalars = []
         for index in itertools.product(*(range(n) for n in shape)):
+            try:
+                text = description.format(**dict(zip("ijk", (i + 1 for i in index))))
+            except (KeyError, IndexError) as error:
+                raise ValueError(f"{name}: description placeholder {error} does not match shape {shape}")
             spec = ScalarVariableSpec(
                 name=_structured_name(name, index), base=name, index=index, causality=causality,
                 variability=variability, kind=kind, unit=unit, minimum=min, maximum=max,
-                description=description.format(**dict(zip("ijk", (i + 1 for i in index)))),
-                depends_on=tuple(depends_on), getter=getter)
+                description=text, depends_on=tuple(depends_on), getter=getter)
             if start is not None:
                 problem = self._problem(spec, initial_values[index])
                 if problem:
@@ -422,7 +425,7 @@ class FlexarmSlave(Fmi2Slave):
         return tuple(self._scalars)
 
     # ------------------------------------------------------------------ modelDescription.xml
-    def to_xml(self, model_options: Dict[str, str] = {}) -> Element:
+    def to_xml(self, model_options: Optional[Dict[str, str]] = None) -> Element:
         """The complete FMI 2.0 modelDescription (pythonfmu's builder serialises this element)."""
         model_name = type(self).__name__
         variables = self._model_variables_xml()

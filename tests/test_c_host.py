@@ -96,3 +96,14 @@ def test_project_fmus_in_c_host(c_host, fmu_dir, tmp_path):
                    if v.causality == "output" and v.type == "Real"]
         rows, _ = _compare_with_fmpy(c_host, fmu, tmp_path / model, inputs, outputs)
         assert np.ptp(np.array(rows)[:, 2:], axis=0).max() > 0.0, f"{model}: outputs never change"
+
+
+def test_libpython_override_is_honoured(c_host, demo_fmu, tmp_path):
+    """FLEXARM_LIBPYTHON takes precedence over the path recorded at build time."""
+    unzip_dir = tmp_path / "unzip"
+    zipfile.ZipFile(demo_fmu).extractall(unzip_dir)
+    environment = dict(_python_free_environment(), FLEXARM_LIBPYTHON=str(tmp_path / "no_libpython.so"))
+    result = subprocess.run([str(c_host), str(unzip_dir), "DemoSlave", "0", "0.01", "1", "1", "-", "-"],
+                            capture_output=True, text=True, env=environment, timeout=60)
+    assert result.returncode == 1
+    assert "cannot load libpython" in result.stderr and "no_libpython.so" in result.stderr

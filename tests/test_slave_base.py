@@ -90,6 +90,7 @@ class _Bare(FlexarmSlave):
     dict(name="a", causality="input", kind=int, unit="m", start=0, description="unit on an Integer"),
     dict(name="a", causality="input", unit="m", start=0.0, depends_on=("b",), description="not an output"),
     dict(name="a", causality="state", unit="m", description="bad causality"),
+    dict(name="a", causality="input", shape=(2,), unit="m", start=0.0, description="entry ({i},{j})"),
 ])
 def test_declaration_mistakes_are_refused(kwargs):
     with pytest.raises(ValueError):
