@@ -1,4 +1,5 @@
 """orchestration.build: archive layout, reproducibility, staleness, and the project's FMUs."""
+import re
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -103,3 +104,8 @@ def test_project_fmus_share_one_process(fmu_dir, tmp_path):
                          float(fmu.model_description.defaultExperiment.stepSize))
     for fmu in instances:
         fmu.close()
+
+
+def test_package_version_matches_the_distribution():
+    pyproject = (TESTS_DIR.parent / "pyproject.toml").read_text()
+    assert re.search(r'^version = "([^"]+)"', pyproject, re.MULTILINE).group(1) == build.PACKAGE_VERSION
