@@ -5,7 +5,6 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
-import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
 from pythonfmu.enums import Fmi2Status
