@@ -10,6 +10,8 @@ import time
 from typing import Optional, TextIO
 
 REFRESH_S = 0.25
+#: Runs shorter than this draw no bar at all.
+FIRST_DRAW_S = 1.0
 _WIDTH = 30
 
 
@@ -23,7 +25,7 @@ class ProgressBar:
         self.span = max(stop_time - start_time, 1e-300)
         self.label = label
         self._wall0 = time.monotonic()
-        self._next = self._wall0
+        self._next = self._wall0 + FIRST_DRAW_S
         self._drawn = False
 
     @staticmethod
