@@ -1,0 +1,135 @@
+"""FlexibleArm.fmu: the two-link flexible arm as an FMI 2.0 co-simulation slave.
+
+Wraps ``arm_model.ArmModel`` (the dynamics) and ``integrator.Ros34pw2Integrator`` (the stiff-aware
+integration over each communication step with the torque held). The outputs depend on the state only,
+never directly on the torque input, so a master can close a loop through this FMU without an algebraic
+loop.
+"""
+import numpy as np
+
+from ..slave_base import FlexarmSlave
+from .arm_model import MAX_MODES, ArmModel, ArmParameters
+from .integrator import Ros34pw2Integrator, StepFailure
+
+_DEFAULTS = ArmParameters()
+_PER_LINK = (
+    # name, unit, description
+    ("rho", "kg/m", "Linear mass density of link {i}"),
+    ("l", "m", "Length of link {i}"),
+    ("m", "kg", "Mass of link {i}"),
+    ("m_h", "kg", "Mass of hub {i} (hub 2 sits at the tip of link 1)"),
+    ("J_o", "kg.m2", "Inertia of link {i} about its hub"),
+    ("J_h", "kg.m2", "Inertia of hub {i}, turning with link {i}"),
+    ("EI", "N.m2", "Flexural rigidity of link {i}"),
+    ("joint_friction", "N.m.s/rad", "Viscous friction at joint {i}"),
+)
+
+
+class FlexibleArm(FlexarmSlave):
+    description = ("Planar two-link flexible arm in the horizontal plane: assumed-modes Lagrangian model "
+                   "(De Luca and Siciliano) with clamped-mass modes, exact kinetic energy, payload and "
+                   "structural damping D = c sqrt(K); output y = theta + alpha d / l")
+    default_experiment = dict(start_time=0.0, stop_time=20.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        declare = self.declare
+        for name, unit, text in _PER_LINK:
+            declare(name, "parameter", shape=(2,), unit=unit, start=getattr(_DEFAULTS, name), min=0.0,
+                    description=text)
+        declare("m_p", "parameter", unit="kg", start=_DEFAULTS.m_p, min=0.0, description="Payload mass")
+        declare("J_p", "parameter", unit="kg.m2", start=_DEFAULTS.J_p, min=0.0, description="Payload inertia")
+        declare("J_s2", "parameter", unit="kg.m2", start=_DEFAULTS.J_s2, min=0.0,
+                description="Part of motor 2's inertia fixed to the tip of link 1 (stator)")
+        declare("damping", "parameter", unit="1", start=_DEFAULTS.damping, min=0.0,
+                description="Structural damping factor c in D = c sqrt(K)")
+        declare("N", "parameter", kind=int, shape=(2,), start=2, min=1, max=MAX_MODES,
+                description="Number of assumed modes of link {i}")
+        declare("alpha", "parameter", unit="1", start=1.0, min=0.0, max=1.0,
+                description="Output redefinition factor: y = theta + alpha d / l (0 joint, 1 tip)")
+        declare("theta0", "parameter", shape=(2,), unit="rad", start=0.0, description="Initial angle of joint {i}")
+        declare("theta_dot0", "parameter", shape=(2,), unit="rad/s", start=0.0,
+                description="Initial rate of joint {i}")
+        declare("delta0", "parameter", shape=(2, MAX_MODES), unit="m", start=0.0,
+                description="Initial coordinate of mode {j} of link {i} (ignored beyond N[{i}])")
+        declare("delta_dot0", "parameter", shape=(2, MAX_MODES), unit="m/s", start=0.0,
+                description="Initial rate of mode {j} of link {i} (ignored beyond N[{i}])")
+        declare("deflection_ratio_limit", "parameter", unit="1", start=0.1, min=0.0,
+                description="Bound on |d_i| / l_i of the small-deflection model; passing it logs a warning once")
+        declare("divergence_ratio", "parameter", unit="1", start=1.0, min=0.0,
+                description="|d_i| / l_i beyond which the state is declared diverged (doStep returns fmi2Discard)")
+        declare("rtol", "parameter", unit="1", start=1e-5, min=1e-12, max=1e-2,
+                description="Relative tolerance of the internal integrator")
+        declare("atol", "parameter", unit="1", start=1e-8, min=1e-15, max=1e-2,
+                description="Absolute tolerance of the internal integrator (rad, m and their rates)")
+        declare("f", "calculatedParameter", shape=(2, MAX_MODES), unit="Hz",
+                description="Natural frequency of clamped-mass mode {j} of link {i} (0 beyond N[{i}])")
+        declare("tau", "input", shape=(2,), unit="N.m", start=0.0, description="Torque at joint {i}")
+        declare("theta", "output", shape=(2,), unit="rad", description="Angle of joint {i}")
+        declare("theta_dot", "output", shape=(2,), unit="rad/s", description="Rate of joint {i}")
+        declare("delta", "output", shape=(2, MAX_MODES), unit="m",
+                description="Coordinate of mode {j} of link {i} (0 beyond N[{i}])")
+        declare("delta_dot", "output", shape=(2, MAX_MODES), unit="m/s",
+                description="Rate of mode {j} of link {i} (0 beyond N[{i}])")
+        declare("d", "output", shape=(2,), unit="m", description="Tip deflection of link {i}")
+        declare("y", "output", shape=(2,), unit="rad", description="Redefined output theta + alpha d / l of link {i}")
+        declare("y_dot", "output", shape=(2,), unit="rad/s", description="Rate of the redefined output of link {i}")
+        declare("y_tip", "output", shape=(2,), unit="rad", description="Tip angle theta + d / l of link {i} (alpha = 1)")
+        declare("tip_x", "output", unit="m", description="x coordinate of the tip of link 2")
+        declare("tip_y", "output", unit="m", description="y coordinate of the tip of link 2")
+        declare("deflection_ratio", "output", shape=(2,), unit="1", description="|d| / l of link {i}")
+        declare("energy", "output", unit="J", description="Kinetic plus elastic energy of the arm")
+        self.model = None
+        self.integrator = None
+        self.x = None
+
+    def _parameters(self):
+        values = {name: tuple(float(v) for v in getattr(self, name)) for name, _, _ in _PER_LINK}
+        return ArmParameters(m_p=self.m_p, J_p=self.J_p, J_s2=self.J_s2, damping=self.damping,
+                             N=tuple(int(n) for n in self.N), **values)
+
+    def on_initialize(self):
+        try:
+            self.model = ArmModel(self._parameters())
+        except ValueError as error:
+            self.reject(f"invalid plant parameters: {error}")
+        self.integrator = Ros34pw2Integrator(self.model, rtol=self.rtol, atol=self.atol)
+        self.x = self.model.initial_state(self.theta0, self.theta_dot0, self.delta0, self.delta_dot0)
+        self.f = np.zeros((2, MAX_MODES))
+        for i, freq in enumerate(self.model.frequencies_hz):
+            self.f[i, :len(freq)] = freq
+        self._publish(self.model.outputs(self.x, self.alpha), self.x)
+
+    def advance(self, t, h):
+        try:
+            x = self.integrator.advance(self.x, self.tau, h)
+        except StepFailure as failure:
+            self.log(f"integration failed in [{t:.6g}, {t + h:.6g}] s: {failure}; state kept at t = {t:.6g} s")
+            return False
+        if not np.all(np.isfinite(x)):
+            self.log(f"state became non-finite in [{t:.6g}, {t + h:.6g}] s; state kept at t = {t:.6g} s")
+            return False
+        out = self.model.outputs(x, self.alpha)
+        ratio = out.deflection_ratio
+        if np.any(ratio > self.divergence_ratio):
+            i = int(np.argmax(ratio))
+            self.log(f"diverged at t = {t + h:.6g} s: |d[{i + 1}]| / l[{i + 1}] = {ratio[i]:.3g} exceeds "
+                     f"divergence_ratio = {self.divergence_ratio:g}; state kept at t = {t:.6g} s")
+            return False
+        self.x = x
+        self._publish(out, x)
+        if np.any(ratio > self.deflection_ratio_limit):
+            i = int(np.argmax(ratio))
+            self.warn_once("small-deflection", f"t = {t + h:.6g} s: |d[{i + 1}]| / l[{i + 1}] = {ratio[i]:.3g} "
+                           f"passed deflection_ratio_limit = {self.deflection_ratio_limit:g}; the "
+                           "small-deflection model is no longer valid")
+        return True
+
+    def _publish(self, out, x):
+        """Copy the outputs of state x (``out`` = model.outputs(x)) into the FMU variables."""
+        self.theta, self.theta_dot = out.theta, out.theta_dot
+        self.delta, self.delta_dot = out.delta, out.delta_dot
+        self.d, self.y, self.y_dot, self.y_tip = out.d, out.y, out.y_dot, out.y_tip
+        self.tip_x, self.tip_y = out.tip_x, out.tip_y
+        self.deflection_ratio = out.deflection_ratio
+        self.energy = self.model.energy(x)
