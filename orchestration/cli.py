@@ -20,6 +20,8 @@ from .scenarios import (CASES, CONTROLLER_MODELS, DEFAULT_MASTER, DEFAULT_OUTPUT
 from .system import ConfigurationError
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIGURATION, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: Warnings printed on stderr (all of them are in metrics.json).
+MAX_WARNINGS_SHOWN = 10
 
 CSV_HELP = """\
 results.csv: first column "time", then one column per recorded signal named instance.variable
@@ -82,6 +84,8 @@ def _run(args) -> int:
                              overrides=_overrides(args.overrides), record=tuple(args.record))
     fmus = find_fmus(args.fmus)
     metrics = run_scenario(scenario, args.out, fmus=fmus, quiet=args.quiet)
+    for warning in metrics["warnings"][:MAX_WARNINGS_SHOWN]:
+        print(f"flexarm: warning: {warning}", file=sys.stderr)
     summary = f"{scenario.name}: {metrics['status']} at t={metrics['t_end']:g} s"
     print(summary + (f": {metrics['message']}" if metrics["message"] else ""))
     print(f"wrote {args.out / RESULTS_CSV} and {args.out / METRICS_JSON}")

@@ -5,13 +5,16 @@ At each communication point the instances are visited in the order of `system.Sy
 (direct-feedthrough order): the inputs of an instance are set from the latest outputs, then its
 outputs are got, so an output that depends directly on an input is read after that input is set.
 
-* ``jacobi``: all instances step from t_k with the inputs set at t_k; then the outputs at
-  t_{k+1} are resolved in one pass as above. Any visiting order gives the same result.
+* ``jacobi``: every instance steps from t_k with the inputs set at t_k (so the order of the
+  fmi2DoStep calls does not matter); then the communication point t_{k+1} is resolved in one
+  pass as above.
 * ``gauss-seidel``: one sweep per step in that order: set the inputs of an instance from the
   outputs already at t_{k+1} (instances stepped earlier in the sweep) or still at t_k (the
-  others), step it, get its outputs. An instance after which every consumer of its outputs
-  comes is thus driven by inputs at t_{k+1}; the loop is broken at outputs that do not depend
-  on inputs (for the paper's loop: trajectory and plant first, then the controller).
+  others), step it, get its outputs. An instance stepped after the producers of its inputs is
+  thus driven by inputs at t_{k+1}; the loop is broken at outputs that do not depend on inputs
+  (for the paper's loop: trajectory and plant first, then the controller, whose torque at
+  t_{k+1} is computed from the plant output at t_{k+1}, while the plant steps with the torque
+  at t_k in both algorithms).
 
 Both are first-order accurate in h for a closed loop of state-space units and agree as h -> 0.
 

@@ -26,7 +26,7 @@ from typing import Callable, Dict, Mapping, Optional, Sequence
 from . import master
 from .master import Outcome, StopRequest
 from .metrics import LIMIT_NAME, LoopMetrics
-from .progress import NoProgress, progress_for
+from .progress import progress_for
 from .recorder import CsvRecorder
 from .scenarios import Scenario
 from .system import ConfigurationError, plan_system

@@ -48,12 +48,13 @@ def assert_one_line_error(result, *fragments):
 
 
 def test_completed_run(fmus, tmp_path):
-    result = flexarm(fmus, tmp_path, "--record", "plant.theta_dot[1]", "--master", "jacobi")
+    result = flexarm(fmus, tmp_path, "--record", "controller.z", "--master", "jacobi")
     assert result.returncode == 0, result.stderr
     assert "completed at t=1 s" in result.stdout
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["status"] == "completed" and metrics["master"] == "jacobi" and metrics["macro_steps"] == 1000
-    assert read_csv(tmp_path / "results.csv")["time"][-1] == 1.0
+    table = read_csv(tmp_path / "results.csv")
+    assert table["time"][-1] == 1.0 and {"controller.z[1]", "controller.z[2]"} <= set(table.dtype.names)
 
 
 def test_corrupt_fmu_file(fmus, tmp_path):
