@@ -20,7 +20,7 @@ Recorded: every connected output, every plant output and the controller's e, W_n
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Tuple
 
@@ -74,7 +74,7 @@ class Scenario:
     master: str = DEFAULT_MASTER
     engine: str = "cosim"
     overrides: Tuple[Tuple[str, str], ...] = ()
-    record: Tuple[str, ...] = field(default=())
+    record: Tuple[str, ...] = ()
 
     @property
     def controller_model(self) -> str:
