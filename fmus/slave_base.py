@@ -20,11 +20,21 @@ then reports fmi2Error for that call. Used directly from Python, the entry point
 
 ``fmi2Reset`` needs no code here: pythonfmu's binary answers it by constructing a fresh Python
 instance, so every variable is back at its start value.
+
+FMU state (``fmi2GetFMUstate`` and the serialization functions): pythonfmu 0.7.0's binary implements
+them by calling ``_get_fmu_state()`` on the instance (the returned Python object is the
+``fmi2FMUstate``, freed by ``fmi2FreeFMUstate``), ``_set_fmu_state(state)``, and the class methods
+``_fmu_state_to_bytes(state)`` / ``_fmu_state_from_bytes(data)``. Here the state object is already
+its serialized form, JSON bytes in which floats are written with ``repr`` (exact round trip): a
+snapshot that later changes of the instance cannot alter, and serialization is the identity. It
+holds every declared variable, the time, the FMI state, the warnings already given and what the
+subclass returns from `FlexarmSlave.internal_state`.
 """
 from __future__ import annotations
 
 import datetime
 import itertools
+import json
 import math
 import os
 import re
@@ -69,6 +79,9 @@ _FACTOR = re.compile(r"^([A-Za-z]+|1)(-?\d+)?$")
 
 #: FMI 2.0 type element of each variable kind.
 _FMI_TYPES = {float: "Real", int: "Integer", bool: "Boolean", str: "String"}
+
+#: Version tag of the serialized FMU state; a state of another format or model is refused.
+STATE_FORMAT = "flexarm-fmu-state/1"
 
 #: Relative and absolute tolerance of the communication point check in `do_step`.
 TIME_RTOL = 1e-9
@@ -148,8 +161,10 @@ def _format_value(value: Any) -> str:
 class FlexarmSlave(Fmi2Slave):
     """Base class of the project's slaves; subclasses declare variables and implement `advance`.
 
-    Subclass hooks: `on_initialize()` (called by ``fmi2ExitInitializationMode``) and
-    `advance(t, h)` (the body of ``fmi2DoStep``). Class attributes: `description`,
+    Subclass hooks: `on_initialize()` (called by ``fmi2ExitInitializationMode``),
+    `advance(t, h)` (the body of ``fmi2DoStep``) and, for state beyond the declared variables,
+    `internal_state()` / `restore_internal_state(state)` (``fmi2GetFMUstate`` and
+    ``fmi2SetFMUstate``). Class attributes: `description`,
     `default_experiment` (dict with start_time, stop_time, step_size and optionally tolerance).
     """
 
@@ -328,6 +343,76 @@ class FlexarmSlave(Fmi2Slave):
     def terminate(self):
         self.state = TERMINATED
 
+    # ------------------------------------------------------------------ FMU state
+    def internal_state(self) -> Dict[str, Any]:
+        """The slave's state beyond its declared variables, the time and the FMI state (e.g. an
+        integrator's state vector and carried step size), as a dict of numbers, strings, None, numpy
+        arrays and lists or dicts of these. Override together with `restore_internal_state`."""
+        return {}
+
+    def restore_internal_state(self, state: Dict[str, Any]) -> None:
+        """Restore what `internal_state` returned (arrays come back as numpy arrays). Called after the
+        declared variables, the time and the FMI state are restored, so objects derived from the
+        parameters can be rebuilt from the restored values; `state` may come from a fresh instance
+        that was never initialized."""
+
+    def _get_fmu_state(self) -> bytes:
+        """fmi2GetFMUstate: a complete snapshot, already in its serialized form (see module docstring)."""
+        snapshot = dict(format=STATE_FORMAT, model=type(self).__name__, state=self.state, time=self.time,
+                        start_time=self.start_time, stop_time=self.stop_time, warned=sorted(self._warned),
+                        variables={name: getattr(self, name) for name in self._declared},
+                        internal=self.internal_state())
+        return json.dumps(snapshot, default=_encode_state_value, sort_keys=True).encode("utf-8")
+
+    def _set_fmu_state(self, state: bytes) -> None:
+        """fmi2SetFMUstate: restore a snapshot of `_get_fmu_state` (of this or another instance of the
+        same model); a foreign or corrupt state is refused with fmi2Error and changes nothing."""
+        def call():
+            snapshot = self._decoded_snapshot(state)
+            values = {name: self._restored_value(name, value) for name, value in snapshot["variables"].items()}
+            for name, value in values.items():
+                setattr(self, name, value)
+            self.state, self.time = snapshot["state"], float(snapshot["time"])
+            self.start_time = float(snapshot["start_time"])
+            self.stop_time = None if snapshot["stop_time"] is None else float(snapshot["stop_time"])
+            self._warned = set(snapshot["warned"])
+            self.restore_internal_state(snapshot["internal"])
+        return self._contained(call, lambda: None)
+
+    @staticmethod
+    def _fmu_state_to_bytes(state: bytes) -> bytes:
+        """fmi2SerializeFMUstate: the state object is its own serialized form."""
+        return bytes(state)
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes) -> bytes:
+        """fmi2DeSerializeFMUstate: checked when it is set (`_set_fmu_state`)."""
+        return bytes(data)
+
+    def _decoded_snapshot(self, state: bytes) -> Dict[str, Any]:
+        try:
+            snapshot = json.loads(bytes(state).decode("utf-8"), object_hook=_decode_state_value)
+        except (TypeError, ValueError) as error:
+            self.reject(f"fmi2SetFMUstate: the state is not a serialized {type(self).__name__} state ({error})")
+        if not isinstance(snapshot, dict) or snapshot.get("format") != STATE_FORMAT or \
+                snapshot.get("model") != type(self).__name__:
+            self.reject(f"fmi2SetFMUstate: the state is not a {STATE_FORMAT} state of {type(self).__name__}")
+        if set(snapshot["variables"]) != set(self._declared) or snapshot["state"] not in (
+                INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED):
+            self.reject(f"fmi2SetFMUstate: the state was saved by another version of {type(self).__name__}")
+        return snapshot
+
+    def _restored_value(self, name: str, value: Any) -> Any:
+        """`value` of a snapshot as the type and shape of declared variable `name`."""
+        current = getattr(self, name)
+        if isinstance(current, np.ndarray):
+            restored = np.asarray(value, dtype=current.dtype)
+            if restored.shape != current.shape:
+                self.reject(f"fmi2SetFMUstate: {name} has shape {restored.shape}, not {current.shape}")
+            return restored.copy()
+        kind = next(spec.kind for spec in self._scalars if spec.base == name)
+        return kind(value)
+
     # ------------------------------------------------------------------ get / set
     def _spec(self, vr: int, kind: type) -> ScalarVariableSpec:
         if not 0 <= vr < len(self._scalars):
@@ -442,7 +527,7 @@ class FlexarmSlave(Fmi2Slave):
             modelIdentifier=model_name, needsExecutionTool="true",
             canHandleVariableCommunicationStepSize="true", canInterpolateInputs="false",
             canBeInstantiatedOnlyOncePerProcess="false", canNotUseMemoryManagementFunctions="true",
-            canGetAndSetFMUstate="false", canSerializeFMUstate="false"))
+            canGetAndSetFMUstate="true", canSerializeFMUstate="true"))
         root.append(self._unit_definitions_xml())
         categories = SubElement(root, "LogCategories")
         for name, text in self.log_categories.items():
@@ -509,6 +594,22 @@ class FlexarmSlave(Fmi2Slave):
             for index in initial:
                 SubElement(initial_node, "Unknown", dict(index=str(index)))
         return node
+
+
+def _encode_state_value(value: Any) -> Any:
+    """JSON form of the values json cannot write itself: numpy arrays (tagged, with dtype and shape)
+    and numpy scalars."""
+    if isinstance(value, np.ndarray):
+        return {"__ndarray__": value.tolist(), "dtype": value.dtype.str, "shape": list(value.shape)}
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot save {type(value).__name__} {value!r} in an FMU state")
+
+
+def _decode_state_value(item: Dict[str, Any]) -> Any:
+    if "__ndarray__" in item:
+        return np.array(item["__ndarray__"], dtype=item["dtype"]).reshape(item["shape"])
+    return item
 
 
 def _generation_time() -> str:

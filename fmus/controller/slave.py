@@ -7,6 +7,7 @@ controller's continuous states; ``fmi2DoStep`` integrates their tuning ODE over 
 inputs held at the values set before the call (see :mod:`.integrator`).
 """
 
+import numpy as np
 from pythonfmu.enums import Fmi2Status
 
 from ..slave_base import FlexarmSlave
@@ -101,6 +102,16 @@ class _NNControllerSlave(FlexarmSlave):
         self.weights = weights
         self.W_norm, self.V_norm = self.law.weight_norms(weights)
         return True
+
+    # ---- FMU state: the weight vector (the law holds nothing but the parameters) -----------------------
+    def internal_state(self):
+        return {} if self.law is None else dict(weights=self.weights)
+
+    def restore_internal_state(self, state):
+        self.law = None
+        if state:
+            self.law, _ = self._law_and_weights()
+            self.weights = np.array(state["weights"], dtype=float)
 
 
 class NNTipController(_NNControllerSlave):

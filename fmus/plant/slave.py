@@ -88,12 +88,16 @@ class FlexibleArm(FlexarmSlave):
         return ArmParameters(m_p=self.m_p, J_p=self.J_p, J_s2=self.J_s2, damping=self.damping,
                              N=tuple(int(n) for n in self.N), **values)
 
-    def on_initialize(self):
+    def _make_model(self):
+        """The arm model and its integrator for the current parameter values."""
         try:
             self.model = ArmModel(self._parameters())
         except ValueError as error:
             self.reject(f"invalid plant parameters: {error}")
         self.integrator = Ros34pw2Integrator(self.model, rtol=self.rtol, atol=self.atol)
+
+    def on_initialize(self):
+        self._make_model()
         self.x = self.model.initial_state(self.theta0, self.theta_dot0, self.delta0, self.delta_dot0)
         self.f = np.zeros((2, MAX_MODES))
         for i, freq in enumerate(self.model.frequencies_hz):
@@ -133,3 +137,21 @@ class FlexibleArm(FlexarmSlave):
         self.tip_x, self.tip_y = out.tip_x, out.tip_y
         self.deflection_ratio = out.deflection_ratio
         self.energy = self.model.energy(x)
+
+    # ---- FMU state: the integrator's state vector, carried step size and counters ----------------------
+    def internal_state(self):
+        if self.integrator is None:
+            return {}
+        return dict(x=self.x, h=self.integrator.h, steps=self.integrator.steps, rejected=self.integrator.rejected)
+
+    def restore_internal_state(self, state):
+        if not state:
+            self.model = self.integrator = self.x = None
+            return
+        # building the model takes about 0.1 s: keep it when the restored parameters are those it has
+        if self.model is None or self.model.params != self._parameters() or \
+                (self.integrator.rtol, self.integrator.atol) != (self.rtol, self.atol):
+            self._make_model()
+        self.x = np.array(state["x"], dtype=float)
+        self.integrator.h = float(state["h"])
+        self.integrator.steps, self.integrator.rejected = int(state["steps"]), int(state["rejected"])

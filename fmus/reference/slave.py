@@ -2,7 +2,7 @@
 
 import math
 
-from ..slave_base import FlexarmSlave
+from ..slave_base import STEPPING, TERMINATED, FlexarmSlave
 from .trajectory import PAPER_T_SWITCH, PROFILE_NAMES, Trajectory
 
 
@@ -47,10 +47,17 @@ class TipTrajectory(FlexarmSlave):
     def _update_outputs(self, t):
         self.y_d, self.y_d_dot, self.y_d_ddot = self.trajectory.evaluate(t)
 
+    def _make_trajectory(self):
+        return Trajectory(self.profile, self.t_switch, self.amplitude, self.frequency, self.phase)
+
     def on_initialize(self):
-        self.trajectory = Trajectory(self.profile, self.t_switch, self.amplitude, self.frequency, self.phase)
+        self.trajectory = self._make_trajectory()
         self._update_outputs(self.time)
 
     def advance(self, t, h):
         self._update_outputs(t + h)
         return True
+
+    # ---- FMU state: nothing beyond the time and the variables; the trajectory follows the parameters --
+    def restore_internal_state(self, state):
+        self.trajectory = self._make_trajectory() if self.state in (STEPPING, TERMINATED) else None
