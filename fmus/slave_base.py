@@ -161,7 +161,9 @@ def _format_value(value: Any) -> str:
 class FlexarmSlave(Fmi2Slave):
     """Base class of the project's slaves; subclasses declare variables and implement `advance`.
 
-    Subclass hooks: `on_initialize()` (called by ``fmi2ExitInitializationMode``),
+    Subclass hooks: `on_initialize()` (called by ``fmi2ExitInitializationMode``, or earlier when a
+    host reads a variable in Initialization Mode, and again if values were set since: it must compute
+    everything from the current values),
     `advance(t, h)` (the body of ``fmi2DoStep``) and, for state beyond the declared variables,
     `internal_state()` / `restore_internal_state(state)` (``fmi2GetFMUstate`` and
     ``fmi2SetFMUstate``). Class attributes: `description`,
@@ -182,6 +184,7 @@ class FlexarmSlave(Fmi2Slave):
         self._declared: Dict[str, str] = {}
         self._warned: set = set()
         self.state = INSTANTIATED
+        self._initial_values_current = False
         self.time = 0.0
         self.start_time = 0.0
         self.stop_time: Optional[float] = None
@@ -314,14 +317,24 @@ class FlexarmSlave(Fmi2Slave):
         def call():
             self._require_state("fmi2EnterInitializationMode", INSTANTIATED)
             self.state = INITIALIZATION
+            self._initial_values_current = False
         return self._contained(call, lambda: None)
 
     def exit_initialization_mode(self):
         def call():
             self._require_state("fmi2ExitInitializationMode", INITIALIZATION)
-            self.on_initialize()
+            self._compute_initial_values()
             self.state = STEPPING
         return self._contained(call, lambda: None)
+
+    def _compute_initial_values(self) -> None:
+        """Run `on_initialize` unless it already ran on the current values. In Initialization Mode a host
+        may read the initial unknowns (outputs, calculated parameters; FMI 2.0 section 2.2.8) before
+        fmi2ExitInitializationMode, e.g. to propagate them through connections, so a read there
+        computes them; any set value makes them out of date again."""
+        if not self._initial_values_current:
+            self.on_initialize()
+            self._initial_values_current = True
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         def call():
@@ -376,6 +389,7 @@ class FlexarmSlave(Fmi2Slave):
             self.start_time = float(snapshot["start_time"])
             self.stop_time = None if snapshot["stop_time"] is None else float(snapshot["stop_time"])
             self._warned = set(snapshot["warned"])
+            self._initial_values_current = False
             self.restore_internal_state(snapshot["internal"])
         return self._contained(call, lambda: None)
 
@@ -454,8 +468,12 @@ class FlexarmSlave(Fmi2Slave):
             self.reject(f"{spec.name} is a fixed parameter and cannot be changed after initialization")
 
     def _get(self, vrs: List[int], kind: type) -> List[Any]:
-        return self._contained(lambda: [self._read(self._spec(vr, kind)) for vr in vrs],
-                               lambda: [kind(0)] * len(vrs))
+        def call():
+            specs = [self._spec(vr, kind) for vr in vrs]
+            if self.state == INITIALIZATION:
+                self._compute_initial_values()
+            return [self._read(spec) for spec in specs]
+        return self._contained(call, lambda: [kind(0)] * len(vrs))
 
     def _set(self, vrs: List[int], values: List[Any], kind: type) -> None:
         """Validate every value first, then assign them all, so a rejected call changes nothing."""
@@ -471,6 +489,7 @@ class FlexarmSlave(Fmi2Slave):
                     getattr(self, spec.base)[spec.index] = value
                 else:
                     setattr(self, spec.base, kind(value))
+            self._initial_values_current = False
         return self._contained(call, lambda: None)
 
     def get_real(self, vrs):

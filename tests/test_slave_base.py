@@ -170,6 +170,18 @@ def test_exit_initialization_mode_runs_on_initialize(demo):
     assert any("100 % of tau" in msg for msg in _logged(demo, Fmi2Status.ok))
 
 
+def test_initial_unknowns_are_computed_when_read_in_initialization_mode(demo):
+    corner = demo.value_reference("corner")
+    demo.setup_experiment(0.0)
+    demo.enter_initialization_mode()
+    assert demo.get_real([corner])[0] == pytest.approx(1 / (2 * math.pi * 0.5))
+    demo.set_real([demo.value_reference("tau")], [0.25])
+    assert demo.get_real([corner])[0] == pytest.approx(1 / (2 * math.pi * 0.25))
+    demo.exit_initialization_mode()
+    # computed once per set of values: twice above, not again on exit
+    assert sum("corner frequency" in msg for msg in _logged(demo, Fmi2Status.ok)) == 2
+
+
 def test_on_initialize_rejection_keeps_initialization_mode(demo):
     demo.set_real([demo.value_reference("tau")], [6.0])
     demo.set_integer([demo.value_reference("n_sub")], [4])
@@ -274,6 +286,16 @@ def test_rejected_input_is_fmi2_error_and_instance_stays_usable(demo_fmu, tmp_pa
     fmu.slave.setReal([u1], [1.0])
     fmu.slave.doStep(0.0, 0.1)
     assert fmu.slave.getReal([x1])[0] == pytest.approx(1.0 - math.exp(-0.1 / 0.5))
+    fmu.close()
+
+
+def test_outputs_are_readable_in_initialization_mode_through_the_binary(demo_fmu, tmp_path):
+    fmu = FmpyInstance(demo_fmu, tmp_path)
+    fmu.slave.setupExperiment(startTime=0.0)
+    fmu.slave.enterInitializationMode()
+    fmu.slave.setReal([fmu.vr("u[1]")], [2.0])
+    assert fmu.slave.getReal([fmu.vr("corner"), fmu.vr("y_ff[1]")]) == pytest.approx([1 / (2 * math.pi * 0.5), 0.2])
+    fmu.slave.exitInitializationMode()
     fmu.close()
 
 

@@ -90,6 +90,7 @@ class _NNControllerSlave(FlexarmSlave):
         return self.y_d[index] - self.y[index]
 
     def on_initialize(self):
+        self.law = None     # built afresh: on_initialize runs again when parameters change in initialization
         self.law, self.weights = self._law_and_weights()
         self.W_norm, self.V_norm = self.law.weight_norms(self.weights)
 

@@ -89,11 +89,14 @@ class FlexibleArm(FlexarmSlave):
                              N=tuple(int(n) for n in self.N), **values)
 
     def _make_model(self):
-        """The arm model and its integrator for the current parameter values."""
-        try:
-            self.model = ArmModel(self._parameters())
-        except ValueError as error:
-            self.reject(f"invalid plant parameters: {error}")
+        """The arm model and a fresh integrator for the current parameter values; the model takes about
+        0.1 s to build and is kept while the parameters stay the same."""
+        parameters = self._parameters()
+        if self.model is None or self.model.params != parameters:
+            try:
+                self.model = ArmModel(parameters)
+            except ValueError as error:
+                self.reject(f"invalid plant parameters: {error}")
         self.integrator = Ros34pw2Integrator(self.model, rtol=self.rtol, atol=self.atol)
 
     def on_initialize(self):
@@ -146,12 +149,9 @@ class FlexibleArm(FlexarmSlave):
 
     def restore_internal_state(self, state):
         if not state:
-            self.model = self.integrator = self.x = None
+            self.integrator = self.x = None
             return
-        # building the model takes about 0.1 s: keep it when the restored parameters are those it has
-        if self.model is None or self.model.params != self._parameters() or \
-                (self.integrator.rtol, self.integrator.atol) != (self.rtol, self.atol):
-            self._make_model()
+        self._make_model()
         self.x = np.array(state["x"], dtype=float)
         self.integrator.h = float(state["h"])
         self.integrator.steps, self.integrator.rejected = int(state["steps"]), int(state["rejected"])
