@@ -1,7 +1,8 @@
-"""Small stand-ins for the paper's three units, built into FMUs by the orchestration tests.
+"""Small stand-ins for the paper's three units, built into FMUs to test and benchmark the master.
 
 They have the variable names, units and direct-feedthrough structure the paper's loop uses, with
-trivial dynamics, so the master can be tested quickly and independently of the real models:
+trivial dynamics, so the master can be tested quickly and independently of the real models, and
+its own cost per step measured against FMUs that cost almost nothing:
 
 * FakeTrajectory: y_d = sin(t + phase_i) and its derivatives;
 * FakeController: PID on the tracking error, tau = Kp e + Kd e_dot + Ki z with z' = e, where z is
@@ -14,7 +15,8 @@ trivial dynamics, so the master can be tested quickly and independently of the r
 * FeedthroughArm: FakeArm whose y depends directly on tau (closes an algebraic loop);
 * ForceArm: FakeArm with the torque input in N instead of N.m (unit mismatch).
 
-Copied into an FMU next to ``slave_base.py``, hence the relative import.
+An FMU source, not a module of this package: `orchestration.stand_ins` copies it into the FMU's
+copy of the ``fmus`` package, next to ``slave_base.py``, hence the relative import.
 """
 import math
 
