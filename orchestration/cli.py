@@ -8,6 +8,8 @@ by Ctrl-C (the results up to that point are written).
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -31,12 +33,27 @@ fmpy.util.read_csv. metrics.json: run settings, status, t_end, message and the m
 orchestration.metrics."""
 
 
+#: Commands defined in modules of this package: command -> (module, help line of ``flexarm --help``).
+#: Each module has ``add_subcommand(subparsers)``, which adds its parser with ``handler(args) -> exit
+#: code`` as a default. A module is imported only when its command is given, so that a slow import
+#: never slows another command; a module that is not installed contributes no command.
+COMMAND_MODULES = {
+    "reproduce": ("reproduce", "run every case of the paper's section 5, draw Figs. 2-9 and write a report"),
+    "check": ("check", "check FMUs: validation, FMI rules, C host, simulation"),
+    "ssp": ("ssp", "write the paper's loop as an SSP package"),
+    "container": ("container", "pack the paper's loop into one FMU"),
+    "sweep": ("sweep", "run a scenario over a grid of parameter values"),
+    "bench": ("bench", "time the engines, the master and the right-hand sides"),
+}
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
         self.exit(EXIT_CONFIGURATION, f"{self.prog}: error: {message}\n")
 
 
-def _parser() -> argparse.ArgumentParser:
+def _parser(command: Optional[str] = None) -> argparse.ArgumentParser:
+    """The parser; the module of `command`, if it is one of COMMAND_MODULES, registers its own."""
     parser = _Parser(prog="flexarm", description="NN tip control of a two-link flexible arm, "
                      "as FMI 2.0 co-simulation units.")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -65,6 +82,15 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--fmus", type=Path, help="directory of <model>.fmu files to use instead of building them")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--out", type=Path, required=True, help="output directory")
+
+    for name, (module, help_line) in COMMAND_MODULES.items():
+        qualified = f"{__package__}.{module}"
+        if importlib.util.find_spec(qualified) is None:
+            continue
+        if name == command:
+            importlib.import_module(qualified).add_subcommand(commands)
+        else:
+            commands.add_parser(name, help=help_line, add_help=False)
     return parser
 
 
@@ -99,9 +125,12 @@ def _build(args) -> int:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    args = _parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    args = _parser(command).parse_args(argv)
+    handler = getattr(args, "handler", None) or {"run": _run, "build": _build}[args.command]
     try:
-        return {"run": _run, "build": _build}[args.command](args)
+        return handler(args)
     except ConfigurationError as e:
         print(f"flexarm: error: {e}", file=sys.stderr)
         return EXIT_CONFIGURATION

@@ -127,18 +127,26 @@ def time_label(t: float) -> float:
     return float(f"{t:.12g}")
 
 
-class _Port:
-    """One instance's buffers and bound fmpy functions for the step loop."""
+class Port:
+    """One instance's buffers and bound fmpy functions for the step loop.
+
+    The attributes are the arguments of the bare fmpy calls (`flexarm bench` times them alone):
+    ``set_real(component, in_vr, n_in, in_buf)`` after ``in_buf[i] = row[j] for i, j in feeds``
+    (`row` is the system's output row), ``do_step(component, t, h, fmi2True)`` and
+    ``get_real(component, out_vr, n_out, out_view)``, `out_view` being the instance's slice of `row`.
+    """
 
     def __init__(self, unit: FmuUnit, plan_unit, row):
-        comp, set_real, get_real, do_step = unit.io_functions()
-        self.unit = unit
-        n_in, n_out = len(plan_unit.inputs), len(plan_unit.outputs)
-        in_vr = (ctypes.c_uint * n_in)(*[v.valueReference for v, _ in plan_unit.inputs])
-        in_buf = (ctypes.c_double * n_in)()
-        out_vr = (ctypes.c_uint * n_out)(*[v.valueReference for v in plan_unit.outputs])
-        out_view = (ctypes.c_double * n_out).from_buffer(row, plan_unit.offset * ctypes.sizeof(ctypes.c_double))
-        feeds = tuple(enumerate(source for _, source in plan_unit.inputs))
+        self.component, self.set_real, self.get_real, self.do_step = unit.io_functions()
+        self.unit, self.row = unit, row
+        self.n_in, self.n_out = n_in, n_out = len(plan_unit.inputs), len(plan_unit.outputs)
+        self.in_vr = (ctypes.c_uint * n_in)(*[v.valueReference for v, _ in plan_unit.inputs])
+        self.in_buf = (ctypes.c_double * n_in)()
+        self.out_vr = (ctypes.c_uint * n_out)(*[v.valueReference for v in plan_unit.outputs])
+        self.out_view = (ctypes.c_double * n_out).from_buffer(row, plan_unit.offset * ctypes.sizeof(ctypes.c_double))
+        self.feeds = tuple(enumerate(source for _, source in plan_unit.inputs))
+        comp, set_real, get_real, do_step = self.component, self.set_real, self.get_real, self.do_step
+        in_vr, in_buf, out_vr, out_view, feeds = self.in_vr, self.in_buf, self.out_vr, self.out_view, self.feeds
 
         def push():
             for i, j in feeds:
@@ -169,10 +177,10 @@ def simulate(plan: SystemPlan, *, master: str, stop_time: float, step: float,
     n_steps, every = communication_grid(plan.start_time, stop_time, step, output_interval)
     units = [FmuUnit(u.name, u.path, u.description) for u in plan.units]
     try:
-        constants = _set_up(plan, units, stop_time)
+        constants = set_up(plan, units, stop_time)
         sink.begin(plan.columns, constants)
         row = (ctypes.c_double * len(plan.columns))()
-        ports = [_Port(units[i], plan.units[i], row) for i in plan.order]
+        ports = [Port(units[i], plan.units[i], row) for i in plan.order]
         outcome = _run(ports, row, plan.columns, plan.start_time, step, n_steps, every,
                        master == "gauss-seidel", sink, progress, stop)
         outcome.constants = constants
@@ -182,8 +190,11 @@ def simulate(plan: SystemPlan, *, master: str, stop_time: float, step: float,
     return outcome
 
 
-def _set_up(plan: SystemPlan, units: List[FmuUnit], stop_time: float) -> Dict[str, float]:
-    """Instantiate every unit, apply its start values, initialize; return the inquired values."""
+def set_up(plan: SystemPlan, units: List[FmuUnit], stop_time: float) -> Dict[str, float]:
+    """Instantiate every unit, apply its start values, initialize; return the inquired values.
+
+    Raises ConfigurationError naming the unit and the call that failed; the caller closes the units.
+    """
     for unit, plan_unit in zip(units, plan.units):
         try:
             unit.instantiate()
@@ -201,7 +212,7 @@ def _set_up(plan: SystemPlan, units: List[FmuUnit], stop_time: float) -> Dict[st
     return {name: units[i].read_real(variable) for name, i, variable in plan.inquire}
 
 
-def _run(ports: List[_Port], row, columns: Sequence[str], t0: float, h: float, n_steps: int,
+def _run(ports: List[Port], row, columns: Sequence[str], t0: float, h: float, n_steps: int,
          every: int, gauss_seidel: bool, sink: RowSink, progress, stop: StopRequest) -> Outcome:
     nbytes = ctypes.sizeof(row)
     prev = (ctypes.c_double * len(row))()

@@ -22,6 +22,7 @@ STAND_INS = {"TipTrajectory": "FakeTrajectory", "NNTipController": "FakeControll
 def build_stand_ins(out_dir: Path) -> Dict[str, Path]:
     """Build every stand-in model into ``out_dir/<model>.fmu``; {model: FMU path}."""
     out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     loader = compile_loader(out_dir)
     return {model: build_fmu(model, "fmus.loop_models", out_dir, loader,
                              extra_modules={"loop_models.py": SOURCE})
