@@ -1,0 +1,251 @@
+"""Figures and a summary of a sweep: ``flexarm sweep --plot DIR``.
+
+Reads ``DIR/sweep.toml`` (the axes) and ``DIR/runs.csv`` (`sweep`) and writes:
+
+* ``metrics_vs_<axis>.png`` for every numeric axis that varies: the tail tip error and the RMS
+  tip error of each link against that axis, one series per value of the categorical axes (e.g.
+  one per controller); completed runs are points (joined by lines when no other numeric axis
+  varies), runs that diverged or failed are crosses along the bottom edge;
+* ``stability_map.png`` for the groups with two or more varying numeric axes: a grid over the
+  first two, one panel per group, each cell coloured by the tail tip error of a completed run or
+  marked ``div`` (diverged) or ``fail`` (failed, error, lost); when more axes vary, a cell
+  shows the worst of its runs. ``*`` marks runs whose deflection left the small-deflection
+  model's range (``t_invalid``);
+* ``summary.md``: runs by status, per group the run with the lowest tail tip error, a table of
+  the runs (up to `MAX_TABLE_ROWS`), the messages of failed runs, and the figures.
+
+Tail tip error of a run: max over the links of ``tail_max_tip_error[i]``, the largest
+|y_d - y_tip| over the last quarter of the run (`metrics`).
+"""
+from __future__ import annotations
+
+import math
+import re
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
+from matplotlib.colors import LogNorm  # noqa: E402
+
+from .scenarios import LINKS  # noqa: E402
+from .sweep import RUN_OPTIONS, RUNS_CSV, SPEC_COPY, SweepSpec, load_spec, read_table, variable_column  # noqa: E402
+from .system import ConfigurationError  # noqa: E402
+
+SUMMARY_MD = "summary.md"
+MAP_PNG = "stability_map.png"
+MAX_TABLE_ROWS = 60
+BOUNDED = ("completed",)
+FAILED_STATUSES = ("failed", "error", "lost", "interrupted")
+
+
+@dataclass(frozen=True)
+class PlotAxis:
+    label: str          # as written in the spec
+    column: str         # table column giving the coordinate (the axis's first name)
+    numeric: bool
+
+
+def _number(text: str) -> Optional[float]:
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) else None
+
+
+def tail_tip_error(row: Dict[str, str]) -> Optional[float]:
+    values = [_number(row.get(f"tail_max_tip_error[{i}]", "")) for i in range(1, LINKS + 1)]
+    return max(values) if values and None not in values else None
+
+
+def _slug(label: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "_", label).strip("_")
+
+
+def _axes(spec: SweepSpec, rows: Sequence[Dict[str, str]]) -> List[PlotAxis]:
+    axes = []
+    for axis in spec.axes:
+        first = axis.names[0]
+        column = first if first in RUN_OPTIONS else variable_column(first)
+        values = [row.get(column, "") for row in rows if row.get(column, "") != ""]
+        axes.append(PlotAxis(axis.label, column, all(_number(v) is not None for v in values)))
+    return axes
+
+
+def _group_key(row: Dict[str, str], categorical: Sequence[PlotAxis]) -> str:
+    return ", ".join(f"{a.label}={row.get(a.column, '')}" for a in categorical) or "all runs"
+
+
+def _varying(rows: Sequence[Dict[str, str]], axes: Sequence[PlotAxis]) -> List[PlotAxis]:
+    return [a for a in axes if len({row.get(a.column, "") for row in rows} - {""}) > 1]
+
+
+def _metrics_vs(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric: Sequence[PlotAxis],
+                path: Path) -> None:
+    fig, panels = plt.subplots(2, LINKS, figsize=(5 * LINKS, 7), sharex=True, squeeze=False)
+    metrics = [("tail_max_tip_error", "tail max |y_d - y_tip| (rad)"), ("rms_tip_error", "RMS tip error (rad)")]
+    for (metric, ylabel), row_panels in zip(metrics, panels):
+        for link, panel in enumerate(row_panels, start=1):
+            plotted: List[float] = []
+            for n, (name, rows) in enumerate(groups.items()):
+                colour = f"C{n}"
+                on_axis = [r for r in rows if _number(r.get(axis.column, "")) is not None]
+                points = sorted((_number(r[axis.column]), _number(r.get(f"{metric}[{link}]", "")))
+                                for r in on_axis if r["status"] in BOUNDED)
+                points = [(x, y) for x, y in points if y is not None]
+                if points:
+                    joined = not _varying(rows, [a for a in numeric if a != axis])
+                    panel.plot(*zip(*points), "o-" if joined else "o", color=colour, label=name, ms=4)
+                    plotted += [y for _, y in points]
+                for marker, what, statuses in (("x", "diverged", ("diverged",)), ("v", "failed", FAILED_STATUSES)):
+                    xs = [_number(r[axis.column]) for r in on_axis if r["status"] in statuses]
+                    if xs:  # along the bottom edge: their metrics cover only the time they reached
+                        panel.plot(xs, [0.03 + 0.05 * n] * len(xs), marker, color=colour, ms=8, mew=2, ls="",
+                                   transform=panel.get_xaxis_transform(), clip_on=False, label=f"{name}: {what}")
+            positive = [y for y in plotted if y > 0]
+            if positive and max(positive) > 10 * min(positive):
+                panel.set_yscale("log")
+            panel.set_title(f"link {link}")
+            panel.set_ylabel(ylabel)
+            panel.grid(True, which="both", alpha=0.3)
+    for panel in panels[-1]:
+        panel.set_xlabel(axis.label)
+    panels[0][0].legend(fontsize="small")
+    fig.suptitle(f"Tip errors against {axis.label}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+@dataclass
+class Cell:
+    status: str                      # "bounded", "div", "fail"
+    error: Optional[float]
+    invalid: bool
+
+
+def _cell(rows: Sequence[Dict[str, str]]) -> Cell:
+    """The worst of the runs of one map cell."""
+    if any(r["status"] in FAILED_STATUSES for r in rows):
+        return Cell("fail", None, False)
+    if any(r["status"] not in BOUNDED for r in rows):
+        return Cell("div", None, False)
+    errors = [tail_tip_error(r) for r in rows]
+    return Cell("bounded", None if None in errors else max(errors),
+                any(r.get("t_invalid", "") != "" for r in rows))
+
+
+def _stability_map(maps: List[Tuple[str, PlotAxis, PlotAxis, List[Dict[str, str]]]], path: Path) -> None:
+    errors = [tail_tip_error(r) for *_, rows in maps for r in rows if r["status"] in BOUNDED]
+    errors = [e for e in errors if e is not None and e > 0]
+    norm = LogNorm(min(errors), max(errors) if max(errors) > min(errors) else 10 * min(errors)) if errors else None
+    colormap = plt.get_cmap("viridis")
+    fig, panels = plt.subplots(1, len(maps), figsize=(5.5 * len(maps), 4.8), squeeze=False)
+    for panel, (name, x_axis, y_axis, rows) in zip(panels[0], maps):
+        xs = sorted({_number(r[x_axis.column]) for r in rows} - {None})
+        ys = sorted({_number(r[y_axis.column]) for r in rows} - {None})
+        for i, x in enumerate(xs):
+            for j, y in enumerate(ys):
+                here = [r for r in rows if _number(r[x_axis.column]) == x and _number(r[y_axis.column]) == y]
+                if not here:
+                    continue
+                cell = _cell(here)
+                text_colour = "white"
+                if cell.status == "bounded" and cell.error is not None and norm is not None:
+                    shade = float(norm(max(cell.error, norm.vmin)))
+                    colour, text = colormap(shade), f"{cell.error:.2g}"
+                    text_colour = "black" if shade > 0.6 else "white"   # viridis is light at the top
+                else:
+                    colour, text = {"div": ("0.6", "div"), "fail": ("firebrick", "fail")}.get(
+                        cell.status, ("0.9", "?"))
+                panel.add_patch(plt.Rectangle((i - 0.5, j - 0.5), 1, 1, color=colour))
+                panel.text(i, j, text + ("*" if cell.invalid else ""), ha="center", va="center", fontsize=8,
+                           color=text_colour)
+        panel.set_xlim(-0.5, len(xs) - 0.5)
+        panel.set_ylim(-0.5, len(ys) - 0.5)
+        panel.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
+        panel.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
+        panel.set_xlabel(x_axis.label)
+        panel.set_ylabel(y_axis.label)
+        panel.set_title(name)
+    if norm is not None:
+        mappable = plt.cm.ScalarMappable(norm=norm, cmap=colormap)
+        fig.colorbar(mappable, ax=panels[0].tolist(), label="tail tip error (rad), bounded runs")
+    fig.suptitle("Bounded runs coloured by tail tip error; div = diverged, fail = failed; "
+                 "* = beyond the small-deflection range", fontsize=9)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _summary(description: str, rows: Sequence[Dict[str, str]], axes: Sequence[PlotAxis],
+             groups: Dict[str, List[Dict[str, str]]], figures: Sequence[Path]) -> str:
+    lines = ["# Sweep summary", ""]
+    if description:
+        lines += [description, ""]
+    counts = Counter(r["status"] for r in rows)
+    lines += [f"{len(rows)} runs: " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) + ".", ""]
+    lines += ["Tail tip error: max over the links of the largest |y_d - y_tip| over the last quarter of a run.", ""]
+    for name, members in groups.items():
+        bounded = [(tail_tip_error(r), r) for r in members if r["status"] in BOUNDED and tail_tip_error(r) is not None]
+        line = f"- **{name}**: {len(members)} runs, {len(bounded)} completed"
+        if bounded:
+            error, best = min(bounded, key=lambda pair: pair[0])
+            where = ", ".join(f"{a.label}={best.get(a.column, '')}" for a in axes)
+            line += f"; lowest tail tip error {error:.3g} rad at {where}"
+        lines.append(line)
+    lines.append("")
+    if len(rows) <= MAX_TABLE_ROWS:
+        shown = sorted(rows, key=lambda r: [(_number(r.get(a.column, "")) is None, _number(r.get(a.column, "")) or 0,
+                                             r.get(a.column, "")) for a in axes])
+        head = [a.label for a in axes] + ["status", "tail tip error (rad)"] + \
+            [f"RMS tip error {i} (rad)" for i in range(1, LINKS + 1)] + ["run_id"]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for r in shown:
+            error = tail_tip_error(r) if r["status"] in BOUNDED else None
+            cells = [r.get(a.column, "") for a in axes] + [r["status"], f"{error:.3g}" if error is not None else ""]
+            cells += [f"{_number(r.get(f'rms_tip_error[{i}]', '')):.3g}" if r["status"] in BOUNDED
+                      and _number(r.get(f"rms_tip_error[{i}]", "")) is not None else "" for i in range(1, LINKS + 1)]
+            lines.append("| " + " | ".join(cells + [r["run_id"]]) + " |")
+        lines.append("")
+    messages = Counter(r["message"] for r in rows if r["status"] in FAILED_STATUSES)
+    if messages:
+        lines += ["Failed runs:", ""] + [f"- {n} x {m}" for m, n in messages.most_common()] + [""]
+    lines += ["Figures:", ""] + [f"- [{p.name}]({p.name})" for p in figures] + [""]
+    return "\n".join(lines)
+
+
+def plot_sweep(out_dir: Path) -> List[Path]:
+    """Write the figures and ``summary.md`` of the sweep in `out_dir`; return their paths."""
+    out_dir = Path(out_dir)
+    if not (out_dir / RUNS_CSV).is_file():
+        raise ConfigurationError(f"no sweep in {out_dir} (no {RUNS_CSV})")
+    _, rows = read_table(out_dir / RUNS_CSV)
+    spec = load_spec(out_dir / SPEC_COPY)
+    axes = _axes(spec, rows)
+    categorical = [a for a in axes if not a.numeric]
+    numeric = [a for a in _varying(rows, axes) if a.numeric]
+    groups: Dict[str, List[Dict[str, str]]] = {}
+    for row in rows:
+        groups.setdefault(_group_key(row, categorical), []).append(row)
+
+    figures = []
+    for axis in numeric:
+        path = out_dir / f"metrics_vs_{_slug(axis.label)}.png"
+        _metrics_vs(axis, groups, numeric, path)
+        figures.append(path)
+    maps = []
+    for name, members in groups.items():
+        varying = _varying(members, numeric)
+        if len(varying) >= 2:
+            maps.append((name, varying[0], varying[1], members))
+    if maps:
+        _stability_map(maps, out_dir / MAP_PNG)
+        figures.append(out_dir / MAP_PNG)
+    summary = out_dir / SUMMARY_MD
+    summary.write_text(_summary(spec.description, rows, axes, groups, figures))
+    return figures + [summary]
