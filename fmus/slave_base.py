@@ -77,6 +77,8 @@ _SYMBOL_EXPONENTS: Dict[str, Dict[str, int]] = {
 _BASE_UNIT_ORDER = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 _FACTOR = re.compile(r"^([A-Za-z]+|1)(-?\d+)?$")
 
+DEGREES_PER_RADIAN = 180.0 / math.pi
+
 #: FMI 2.0 type element of each variable kind.
 _FMI_TYPES = {float: "Real", int: "Integer", bool: "Boolean", str: "String"}
 
@@ -90,6 +92,15 @@ TIME_ATOL = 1e-12
 
 class FmuInputError(ValueError):
     """An error made by the caller of the FMU (bad value, call out of order); the instance stays usable."""
+
+
+def display_unit(unit: str) -> Optional[str]:
+    """Name of the display unit in degrees of an angle unit (``rad`` -> ``deg``, ``rad/s2`` ->
+    ``deg/s2``), whose value is DEGREES_PER_RADIAN times the value in `unit`; None for other units."""
+    numerator, _, denominator = unit.partition("/")
+    if numerator != "rad":
+        return None
+    return "deg" + (f"/{denominator}" if denominator else "")
 
 
 def base_unit_exponents(unit: str) -> Dict[str, int]:
@@ -566,6 +577,8 @@ class FlexarmSlave(Fmi2Slave):
             exponents = base_unit_exponents(unit)
             unit_node = SubElement(node, "Unit", dict(name=unit))
             SubElement(unit_node, "BaseUnit", {base: str(power) for base, power in exponents.items()})
+            if display_unit(unit):
+                SubElement(unit_node, "DisplayUnit", dict(name=display_unit(unit), factor=repr(DEGREES_PER_RADIAN)))
         return node
 
     def _model_variables_xml(self) -> Element:
@@ -579,6 +592,8 @@ class FlexarmSlave(Fmi2Slave):
             typed = {}
             if spec.unit:
                 typed["unit"] = spec.unit
+                if display_unit(spec.unit):
+                    typed["displayUnit"] = display_unit(spec.unit)
             if spec.minimum is not None:
                 typed["min"] = _format_value(spec.kind(spec.minimum))
             if spec.maximum is not None:

@@ -38,6 +38,8 @@ FMUS_DIR = Path(fmus.__file__).resolve().parent
 LOADER_SOURCE = FMUS_DIR / "loader" / "flexarm_loader.c"
 LOADER_FLAGS = ("-shared", "-fPIC", "-O2", "-fvisibility=hidden")
 LOADER_LIBS = ("-ldl", "-lpthread")
+#: A minimal FMI 2.0 co-simulation host in C, for checking that the FMUs run without Python in the host.
+C_HOST_SOURCE = Path(__file__).resolve().parent / "fmi_host.c"
 INNER_BINARY = "pythonfmu-export.so"
 PYTHON_SETTINGS = "flexarm_python.txt"
 REQUIREMENTS = "numpy>=1.24\n"
@@ -81,20 +83,40 @@ def source_digest() -> str:
     return digest.hexdigest()
 
 
+def c_compiler() -> Optional[str]:
+    """The system C compiler ($CC, cc, gcc or clang), or None."""
+    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+
+
+def _compile(what: str, compiler: str, arguments) -> None:
+    command = [compiler, *map(str, arguments)]
+    result = subprocess.run(command, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise BuildError(f"compiling {what} failed:\n{' '.join(command)}\n{result.stderr}")
+
+
 def compile_loader(work_dir: Path) -> Optional[Path]:
     """Compile the loader library with the system C compiler; None (with a warning) if there is none."""
     if not sys.platform.startswith("linux"):
         return None
-    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    compiler = c_compiler()
     if compiler is None:
         warnings.warn("no C compiler found: the FMUs keep pythonfmu's own binary, which C hosts without "
                       "Python cannot load and which reports input errors as fmi2OK")
         return None
     output = work_dir / "flexarm_loader.so"
-    command = [compiler, *LOADER_FLAGS, "-o", str(output), str(LOADER_SOURCE), *LOADER_LIBS]
-    result = subprocess.run(command, capture_output=True, text=True)
-    if result.returncode != 0:
-        raise BuildError(f"compiling the FMU loader failed:\n{' '.join(command)}\n{result.stderr}")
+    _compile("the FMU loader", compiler, [*LOADER_FLAGS, "-o", output, LOADER_SOURCE, *LOADER_LIBS])
+    return output
+
+
+def compile_c_host(work_dir: Path) -> Optional[Path]:
+    """Compile the C test host (`C_HOST_SOURCE`) into `work_dir`; None on other systems than Linux or
+    without a C compiler."""
+    compiler = c_compiler()
+    if not sys.platform.startswith("linux") or compiler is None:
+        return None
+    output = Path(work_dir) / "fmi_host"
+    _compile("the C test host", compiler, ["-O1", "-I", LOADER_SOURCE.parent, "-o", output, C_HOST_SOURCE, "-ldl"])
     return output
 
 

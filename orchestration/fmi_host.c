@@ -1,8 +1,8 @@
 /*
  * fmi_host.c - a minimal FMI 2.0 co-simulation host in C, used to check that our FMUs run in a process
- * without Python (as in Dymola or OMSimulator).
+ * without Python (as in Dymola or OMSimulator); `flexarm check` and the tests run it.
  *
- * usage: fmi_host UNZIP_DIR MODEL_IDENTIFIER START STEP N_STEPS RUNS INPUTS OUTPUTS [REJECTED]
+ * usage: fmi_host UNZIP_DIR MODEL_IDENTIFIER GUID START STEP N_STEPS RUNS INPUTS OUTPUTS [REJECTED]
  *   INPUTS    real inputs set before every step, "vr=value,vr=value" ("-" for none)
  *   OUTPUTS   real outputs read after initialization and after every step, "vr,vr"
  *   REJECTED  real values that must be refused with fmi2Error after initialization, "vr=value,..."
@@ -80,16 +80,17 @@ static void *symbol(void *library, const char *name) {
     } while (0)
 
 int main(int argc, char **argv) {
-    if (argc < 9 || argc > 10) {
-        fprintf(stderr, "usage: %s UNZIP_DIR MODEL START STEP N_STEPS RUNS INPUTS OUTPUTS [REJECTED]\n", argv[0]);
+    if (argc < 10 || argc > 11) {
+        fprintf(stderr, "usage: %s UNZIP_DIR MODEL GUID START STEP N_STEPS RUNS INPUTS OUTPUTS [REJECTED]\n",
+                argv[0]);
         return 2;
     }
-    const char *unzip_dir = argv[1], *model = argv[2];
-    double start = atof(argv[3]), step = atof(argv[4]);
-    int n_steps = atoi(argv[5]), runs = atoi(argv[6]);
+    const char *unzip_dir = argv[1], *model = argv[2], *guid = argv[3];
+    double start = atof(argv[4]), step = atof(argv[5]);
+    int n_steps = atoi(argv[6]), runs = atoi(argv[7]);
     Assignments inputs, outputs, rejected = {0};
-    if (!parse_list(argv[7], 1, &inputs) || !parse_list(argv[8], 0, &outputs) ||
-        (argc == 10 && !parse_list(argv[9], 1, &rejected))) {
+    if (!parse_list(argv[8], 1, &inputs) || !parse_list(argv[9], 0, &outputs) ||
+        (argc == 11 && !parse_list(argv[10], 1, &rejected))) {
         fprintf(stderr, "malformed variable list\n");
         return 2;
     }
@@ -118,7 +119,7 @@ int main(int argc, char **argv) {
     fmi2Status (*terminate)(fmi2Component) = symbol(library, "fmi2Terminate");
 
     fmi2CallbackFunctions callbacks = {log_message, calloc, free, NULL, NULL};
-    fmi2Component c = instantiate("host", fmi2CoSimulation, "", resources, &callbacks, fmi2False, fmi2False);
+    fmi2Component c = instantiate("host", fmi2CoSimulation, guid, resources, &callbacks, fmi2False, fmi2False);
     if (!c) {
         fprintf(stderr, "fmi2Instantiate failed\n");
         return 1;

@@ -1,0 +1,593 @@
+"""``flexarm check``: conformance checks of FMUs, one table row per FMU.
+
+Checks (table columns), each ``ok``, ``FAIL``, ``skip`` (cannot run here, e.g. no C compiler) or
+``n/a`` (does not apply to this FMU):
+
+* ``validate``  - ``fmpy validate``: schema, names, model structure, start values, units; no problem allowed;
+* ``fmi``       - `model_description_problems`: the FMI 2.0 rules fmpy leaves out and the project's policy
+  (see there);
+* ``c-host``    - the FMU run by a C host without Python (``orchestration/fmi_host.c``): instantiate,
+  initialize, steps, fmi2Reset, the same steps again, which must repeat the first run;
+* ``simulate``  - ``fmpy simulate`` of its DefaultExperiment (or up to ``--stop-time``): finite outputs
+  up to the stop time;
+* ``lifecycle`` - instantiate, initialize, step, reset, initialize, step (same outputs), terminate, free,
+  twice in this process;
+* ``var-step``  - canHandleVariableCommunicationStepSize honoured: steps of varying size, half and
+  multiples of the default step, accepted, and the outputs at a common time agree with those of
+  uniform steps (to 1e-6 relative);
+* ``deps``      - the Outputs dependencies of ModelStructure hold: changing an input leaves every output
+  that does not list it unchanged;
+* ``state``     - with canGetAndSetFMUstate: restoring a state, and a serialized state in a fresh
+  instance, repeat the run bit for bit.
+
+The checks run the FMUs in this process (fmpy) and in child processes (the C host).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import subprocess
+import tempfile
+import traceback
+import xml.etree.ElementTree as ET
+import zipfile
+from ctypes import byref
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+from fmpy import calloc, extract, free, read_model_description, simulate_fmu
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.logging import addLoggerProxy
+from fmpy.model_description import ModelDescription
+from fmpy.validation import validate_fmu
+
+from .build import compile_c_host
+
+OK, FAIL, SKIP, NA = "ok", "FAIL", "skip", "n/a"
+CHECKS = ("validate", "fmi", "c-host", "simulate", "lifecycle", "var-step", "deps", "state")
+#: Steps of the short runs of the c-host, lifecycle, deps and state checks.
+SHORT_RUN_STEPS = 4
+#: Step sizes of the var-step check, in default steps; they end at 4 default steps like uniform steps.
+VARIABLE_STEPS = (0.5, 1.5, 2.0)
+VARIABLE_STEP_RTOL = 1e-6
+#: An archive holding this file is an fmpy container FMU, which steps with a fixed internal step.
+CONTAINER_CONFIGURATION = "resources/container.json"
+GENERATION_ATTRIBUTES = ("description", "author", "license", "version", "generationTool", "generationDateAndTime")
+
+#: Legal causality/variability pairs and their legal ``initial`` values, the first being the default
+#: (FMI 2.0 section 2.2.7; an empty tuple: ``initial`` is not allowed).
+_INITIAL = {
+    **{("parameter", v): ("exact",) for v in ("fixed", "tunable")},
+    **{(c, v): ("calculated", "approx") for c in ("calculatedParameter", "local") for v in ("fixed", "tunable")},
+    **{("input", v): () for v in ("discrete", "continuous")},
+    **{(c, v): ("calculated", "exact", "approx") for c in ("output", "local") for v in ("discrete", "continuous")},
+    **{(c, "constant"): ("exact",) for c in ("output", "local")},
+    ("independent", "continuous"): (),
+}
+
+
+class CheckFailed(Exception):
+    """A check found a problem (the message says which)."""
+
+
+@dataclass
+class Result:
+    status: str
+    detail: str = ""
+
+
+# ---------------------------------------------------------------------------------- FMU instances
+class FmpyInstance:
+    """One instantiated co-simulation slave of an FMU, extracted into `work_dir`, recording its log."""
+
+    def __init__(self, fmu: Path, work_dir: Path, instance_name: str = "instance", logging_on: bool = True):
+        self.unzip_dir = Path(extract(str(fmu), unzipdir=str(Path(work_dir) / f"{Path(fmu).stem}_{instance_name}")))
+        self.model_description = read_model_description(str(self.unzip_dir))
+        self.messages: List[Tuple[int, str, str]] = []
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._record)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(self._callbacks))
+        self.slave = FMU2Slave(guid=self.model_description.guid, unzipDirectory=str(self.unzip_dir),
+                               modelIdentifier=self.model_description.coSimulation.modelIdentifier,
+                               instanceName=instance_name)
+        self.slave.instantiate(loggingOn=logging_on, callbacks=self._callbacks)
+
+    def _record(self, env, instance_name, status, category, message):
+        self.messages.append((status, (category or b"").decode(), message.decode()))
+
+    def vr(self, name: str) -> int:
+        return next(v.valueReference for v in self.model_description.modelVariables if v.name == name)
+
+    def initialize(self, start_time: float = 0.0) -> None:
+        self.slave.setupExperiment(startTime=start_time)
+        self.slave.enterInitializationMode()
+        self.slave.exitInitializationMode()
+
+    def close(self) -> None:
+        self.slave.terminate()
+        self.slave.freeInstance()
+
+
+def real_inputs(md: ModelDescription):
+    return [v for v in md.modelVariables if v.causality == "input" and v.type == "Real"]
+
+
+def real_outputs(md: ModelDescription):
+    return [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+
+
+def nudged_start(variable, k: int) -> float:
+    """The start value plus 0.1 (k + 1) for the k-th input, unless that leaves [min, max]: small, legal
+    and different inputs."""
+    value = float(variable.start) + 0.1 * (k + 1)
+    inside = (variable.min is None or value >= float(variable.min)) and \
+        (variable.max is None or value <= float(variable.max))
+    return value if inside else float(variable.start)
+
+
+def _experiment(md: ModelDescription) -> Tuple[float, float]:
+    experiment = md.defaultExperiment
+    if experiment is None or experiment.stepSize is None:
+        raise CheckFailed("no DefaultExperiment stepSize")
+    return float(experiment.startTime or 0.0), float(experiment.stepSize)
+
+
+def _steps(fmu: FmpyInstance, t0: float, sizes: Sequence[float], inputs: Dict[int, float]) -> np.ndarray:
+    """Set `inputs` before each step, step through `sizes` from t0; the Real outputs after each step."""
+    outputs = [v.valueReference for v in real_outputs(fmu.model_description)]
+    rows, t = [], t0
+    for size in sizes:
+        if inputs:
+            fmu.slave.setReal(list(inputs), list(inputs.values()))
+        fmu.slave.doStep(t, size)
+        t += size
+        rows.append(fmu.slave.getReal(outputs) if outputs else [])
+    return np.array(rows, dtype=float)
+
+
+def changed_value(variable, delta: float = 0.5) -> float:
+    """A legal value of `variable` other than its start value: start + delta or start - delta, or
+    between start and a bound when both leave [min, max]."""
+    start = float(variable.start)
+    low = -math.inf if variable.min is None else float(variable.min)
+    high = math.inf if variable.max is None else float(variable.max)
+    for value in (start + delta, start - delta):
+        if low <= value <= high:
+            return value
+    return 0.5 * (start + (high if high > start else low))
+
+
+def _nudged_inputs(md: ModelDescription) -> Dict[int, float]:
+    return {v.valueReference: nudged_start(v, k) for k, v in enumerate(real_inputs(md))}
+
+
+# ---------------------------------------------------------------------------------- modelDescription
+def model_description_problems(xml: bytes, container: bool = False) -> List[str]:
+    """FMI 2.0 rules fmpy's validation does not check, and the project's policy, on a modelDescription:
+
+    * every legal causality/variability/initial combination (FMI 2.0 section 2.2.7), a start value
+      exactly where one is required (initial exact or approx, and every input), continuous only for Real;
+    * every Real variable has a unit defined in UnitDefinitions, and its displayUnit, if any, is one of
+      that unit's; every variable has a description;
+    * ModelStructure: Outputs lists every output once, in order, with dependencies that are inputs,
+      ascending, without repetition and matching dependenciesKind; InitialUnknowns lists exactly the
+      outputs with initial approx or calculated and the calculated parameters, ascending, with
+      dependencies on knowns (inputs, parameters, variables with a start value);
+    * description, author, license, version, generationTool and generationDateAndTime are filled;
+      a DefaultExperiment with stepSize and stopTime;
+    * canHandleVariableCommunicationStepSize is true, except for a `container` FMU (fixed internal
+      step), which must declare false.
+    """
+    problems: List[str] = []
+    root = ET.fromstring(xml)
+    for attribute in GENERATION_ATTRIBUTES:
+        if not (root.get(attribute) or "").strip():
+            problems.append(f"fmiModelDescription has no {attribute}")
+    experiment = root.find("DefaultExperiment")
+    if experiment is None or experiment.get("stepSize") is None or experiment.get("stopTime") is None:
+        problems.append("no DefaultExperiment with stepSize and stopTime")
+    cosim = root.find("CoSimulation")
+    if cosim is None:
+        return problems + ["no CoSimulation element"]
+    variable_steps = cosim.get("canHandleVariableCommunicationStepSize") == "true"
+    if variable_steps == container:
+        problems.append(f"canHandleVariableCommunicationStepSize must be {'false' if container else 'true'}"
+                        + (" for a container with a fixed internal step" if container else ""))
+
+    units = {u.get("name"): {d.get("name") for d in u.findall("DisplayUnit")}
+             for u in root.findall("UnitDefinitions/Unit")}
+    variables = root.findall("ModelVariables/ScalarVariable")
+    for variable in variables:
+        problems += _variable_problems(variable, units)
+    problems += _structure_problems(root.find("ModelStructure"), variables)
+    return problems
+
+
+def _variable_problems(variable: ET.Element, units: Dict[str, set]) -> List[str]:
+    name = variable.get("name")
+    causality = variable.get("causality", "local")
+    variability = variable.get("variability", "continuous")
+    typed = next(iter(variable), None)
+    kind = typed.tag if typed is not None else None
+    problems = []
+    if not (variable.get("description") or "").strip():
+        problems.append(f"{name}: no description")
+    if (causality, variability) not in _INITIAL:
+        return problems + [f"{name}: causality {causality} with variability {variability} is not allowed"]
+    if variability == "continuous" and kind != "Real":
+        problems.append(f"{name}: only Real variables can be continuous, not {kind}")
+    allowed = _INITIAL[(causality, variability)]
+    initial = variable.get("initial")
+    if initial is not None and initial not in allowed:
+        problems.append(f"{name}: initial {initial} is not allowed for a {variability} {causality}"
+                        + (f" (allowed: {', '.join(allowed)})" if allowed else " (no initial allowed)"))
+    effective = initial or (allowed[0] if allowed else None)
+    has_start = typed is not None and typed.get("start") is not None
+    needs_start = effective in ("exact", "approx") or causality == "input"
+    if needs_start and not has_start:
+        problems.append(f"{name}: {causality} with initial {effective} needs a start value")
+    if not needs_start and has_start:
+        problems.append(f"{name}: a start value is not allowed with initial {effective}")
+    if kind == "Real":
+        unit = typed.get("unit")
+        if not unit:
+            problems.append(f"{name}: a Real variable without unit")
+        elif unit not in units:
+            problems.append(f"{name}: unit {unit} is not defined in UnitDefinitions")
+        elif typed.get("displayUnit") and typed.get("displayUnit") not in units[unit]:
+            problems.append(f"{name}: display unit {typed.get('displayUnit')} is not defined for unit {unit}")
+    return problems
+
+
+def _indices(text: Optional[str]) -> Optional[List[int]]:
+    return None if text is None else [int(item) for item in text.split()]
+
+
+def _structure_problems(structure: Optional[ET.Element], variables: List[ET.Element]) -> List[str]:
+    if structure is None:
+        return ["no ModelStructure"]
+    problems = []
+    by_index = {i + 1: v for i, v in enumerate(variables)}
+
+    def causality(index):
+        return by_index[index].get("causality", "local")
+
+    def is_known_at_initialization(index):
+        variable = by_index[index]
+        typed = next(iter(variable), None)
+        return causality(index) in ("input", "parameter", "independent") or \
+            (typed is not None and typed.get("start") is not None)
+
+    expected = {
+        "Outputs": [i for i in by_index if causality(i) == "output"],
+        "InitialUnknowns": [i for i in by_index if causality(i) == "calculatedParameter" or (
+            causality(i) == "output" and by_index[i].get("initial", "calculated") in ("approx", "calculated"))],
+    }
+    knowns = {"Outputs": lambda i: causality(i) == "input", "InitialUnknowns": is_known_at_initialization}
+    for section, wanted in expected.items():
+        unknowns = structure.findall(f"{section}/Unknown")
+        listed = [int(u.get("index")) for u in unknowns]
+        if listed != wanted:
+            missing = [by_index[i].get("name") for i in wanted if i not in listed]
+            extra = [str(i) for i in listed if i not in wanted]
+            problems.append(f"ModelStructure/{section} must list {len(wanted)} variables in index order"
+                            + (f"; missing {', '.join(missing[:5])}" if missing else "")
+                            + (f"; not expected: index {', '.join(extra[:5])}" if extra else ""))
+        for unknown in unknowns:
+            problems += _dependency_problems(section, unknown, by_index, knowns[section])
+    return problems
+
+
+def _dependency_problems(section: str, unknown: ET.Element, by_index, is_known: Callable[[int], bool]) -> List[str]:
+    index = int(unknown.get("index"))
+    name = by_index[index].get("name") if index in by_index else f"index {index}"
+    try:
+        dependencies = _indices(unknown.get("dependencies"))
+    except ValueError:
+        return [f"{section} {name}: dependencies {unknown.get('dependencies')!r} are not indices"]
+    kinds = unknown.get("dependenciesKind")
+    if dependencies is None:
+        return [] if kinds is None else [f"{section} {name}: dependenciesKind without dependencies"]
+    problems = []
+    if kinds is not None and len(kinds.split()) != len(dependencies):
+        problems.append(f"{section} {name}: dependencies and dependenciesKind differ in length")
+    if dependencies != sorted(set(dependencies)):
+        problems.append(f"{section} {name}: dependencies must be ascending without repetition")
+    wrong = [i for i in dependencies if i not in by_index or not is_known(i)]
+    if wrong:
+        problems.append(f"{section} {name}: dependency index {', '.join(map(str, wrong))} is not "
+                        + ("an input" if section == "Outputs" else "a known of the initialization"))
+    return problems
+
+
+# ---------------------------------------------------------------------------------- C host
+def python_free_environment() -> Dict[str, str]:
+    """This process's environment without what would hand a child process Python's location."""
+    return {key: value for key, value in os.environ.items()
+            if key not in ("LD_PRELOAD", "PYTHONHOME", "PYTHONPATH", "VIRTUAL_ENV")}
+
+
+def run_c_host(host: Path, unzip_dir: Path, md: ModelDescription, start: float, step: float, n_steps: int,
+               runs: int, inputs: Sequence[Tuple[int, float]], outputs: Sequence[int],
+               rejected: Sequence[Tuple[int, float]] = (), environment: Optional[Dict[str, str]] = None,
+               timeout: float = 300.0) -> subprocess.CompletedProcess:
+    """Run the C host (`orchestration/fmi_host.c`) on an extracted FMU, without Python in its
+    environment unless `environment` says otherwise."""
+    arguments = [str(host), str(unzip_dir), md.coSimulation.modelIdentifier, md.guid, repr(start), repr(step),
+                 str(n_steps), str(runs), ",".join(f"{vr}={value!r}" for vr, value in inputs) or "-",
+                 ",".join(str(vr) for vr in outputs) or "-"]
+    if rejected:
+        arguments.append(",".join(f"{vr}={value!r}" for vr, value in rejected))
+    return subprocess.run(arguments, capture_output=True, text=True, timeout=timeout,
+                          env=python_free_environment() if environment is None else environment)
+
+
+def host_rows(result: subprocess.CompletedProcess) -> np.ndarray:
+    """The host's CSV output as rows of [run, time, outputs...]."""
+    lines = result.stdout.strip().splitlines()[1:]
+    return np.array([[float(field) for field in line.split(",")] for line in lines], dtype=float)
+
+
+# ---------------------------------------------------------------------------------- the checks
+@dataclass
+class Subject:
+    """One FMU under check and what the checks share."""
+
+    path: Path
+    md: ModelDescription
+    work_dir: Path
+    c_host: Optional[Path]
+    stop_time: Optional[float]
+
+    def instance(self, name: str) -> FmpyInstance:
+        return FmpyInstance(self.path, self.work_dir, name)
+
+    @property
+    def is_container(self) -> bool:
+        with zipfile.ZipFile(self.path) as archive:
+            return CONTAINER_CONFIGURATION in archive.namelist()
+
+
+def check_validate(subject: Subject) -> Result:
+    problems = validate_fmu(str(subject.path))
+    if problems:
+        raise CheckFailed("; ".join(problems))
+    return Result(OK)
+
+
+def check_fmi(subject: Subject) -> Result:
+    with zipfile.ZipFile(subject.path) as archive:
+        problems = model_description_problems(archive.read("modelDescription.xml"), subject.is_container)
+    if problems:
+        raise CheckFailed("; ".join(problems))
+    return Result(OK)
+
+
+def check_c_host(subject: Subject) -> Result:
+    if subject.c_host is None:
+        return Result(SKIP, "no C compiler (or not Linux) to build the C host")
+    unzip_dir = subject.work_dir / f"{subject.path.stem}_c_host"
+    zipfile.ZipFile(subject.path).extractall(unzip_dir)
+    start, step = _experiment(subject.md)
+    outputs = [v.valueReference for v in real_outputs(subject.md)]
+    result = run_c_host(subject.c_host, unzip_dir, subject.md, start, step, SHORT_RUN_STEPS, 2, (), outputs)
+    if result.returncode != 0:
+        raise CheckFailed(f"exit status {result.returncode}: {result.stderr.strip()[-500:]}")
+    rows = host_rows(result)
+    first, second = rows[rows[:, 0] == 0, 1:], rows[rows[:, 0] == 1, 1:]
+    if len(first) != SHORT_RUN_STEPS + 1 or not np.array_equal(first, second):
+        raise CheckFailed("the run after fmi2Reset differs from the first run")
+    if not np.all(np.isfinite(rows)):
+        raise CheckFailed("non-finite outputs")
+    return Result(OK)
+
+
+def check_simulate(subject: Subject) -> Result:
+    start, _ = _experiment(subject.md)
+    stop = subject.stop_time if subject.stop_time is not None else float(subject.md.defaultExperiment.stopTime)
+    messages: List[str] = []
+
+    def record(env, instance, status, category, message):
+        if status >= 2:
+            messages.append(message.decode(errors="replace"))
+    try:
+        result = simulate_fmu(str(subject.path), stop_time=stop, logger=record)
+    except Exception as error:
+        raise CheckFailed(f"{error}" + (f"; the FMU logged: {' | '.join(messages[-3:])}" if messages else ""))
+    names = [v.name for v in real_outputs(subject.md)]
+    values = np.array([result[name] for name in names], dtype=float) if names else np.zeros((0, 1))
+    if not math.isclose(float(result["time"][-1]), stop, rel_tol=1e-9, abs_tol=1e-12):
+        raise CheckFailed(f"ended at t = {result['time'][-1]:g} s, not {stop:g} s")
+    if not np.all(np.isfinite(values)):
+        raise CheckFailed("non-finite outputs")
+    return Result(OK, f"to {stop:g} s")
+
+
+def check_lifecycle(subject: Subject) -> Result:
+    start, step = _experiment(subject.md)
+    for round_ in (1, 2):
+        fmu = subject.instance(f"lifecycle{round_}")
+        runs = []
+        for run in range(2):
+            if run:
+                fmu.slave.reset()
+            fmu.initialize(start)
+            runs.append(_steps(fmu, start, [step] * SHORT_RUN_STEPS, {}))
+        fmu.close()
+        if not np.array_equal(runs[0], runs[1]):
+            raise CheckFailed(f"round {round_}: the run after fmi2Reset differs from the first")
+    return Result(OK)
+
+
+def check_variable_steps(subject: Subject) -> Result:
+    if not subject.md.coSimulation.canHandleVariableCommunicationStepSize:
+        return Result(NA, "declares fixed communication steps")
+    start, step = _experiment(subject.md)
+    inputs = _nudged_inputs(subject.md)
+    results = []
+    for name, sizes in (("uniform", [step] * SHORT_RUN_STEPS), ("varying", [k * step for k in VARIABLE_STEPS])):
+        fmu = subject.instance(name)
+        fmu.initialize(start)
+        results.append(_steps(fmu, start, sizes, inputs)[-1])
+        fmu.close()
+    uniform, varying = results
+    scale = max(1.0, float(np.max(np.abs(uniform)))) if uniform.size else 1.0
+    if not np.allclose(varying, uniform, rtol=VARIABLE_STEP_RTOL, atol=VARIABLE_STEP_RTOL * scale):
+        worst = float(np.max(np.abs(varying - uniform)))
+        raise CheckFailed(f"outputs after steps {VARIABLE_STEPS} x {step:g} s differ from uniform steps by {worst:.3g}")
+    return Result(OK)
+
+
+def check_dependencies(subject: Subject) -> Result:
+    inputs = real_inputs(subject.md)
+    if not inputs:
+        return Result(NA, "no Real inputs")
+    outputs = real_outputs(subject.md)
+    listed = {u.variable.name: u.dependencies for u in subject.md.outputs}
+    fmu = subject.instance("deps")
+    start, _ = _experiment(subject.md)
+    fmu.initialize(start)
+    reference = fmu.slave.getReal([v.valueReference for v in outputs])
+    wrong = []
+    for variable in inputs:
+        fmu.slave.setReal([variable.valueReference], [changed_value(variable)])
+        changed = fmu.slave.getReal([v.valueReference for v in outputs])
+        fmu.slave.setReal([variable.valueReference], [float(variable.start)])
+        for output, before, after in zip(outputs, reference, changed):
+            dependencies = listed.get(output.name)
+            declared = dependencies is None or variable in dependencies
+            if before != after and not declared:
+                wrong.append(f"{output.name} changes with {variable.name}")
+    fmu.close()
+    if wrong:
+        raise CheckFailed("undeclared direct dependencies: " + ", ".join(wrong[:5]))
+    return Result(OK)
+
+
+def check_state(subject: Subject) -> Result:
+    cosim = subject.md.coSimulation
+    if not cosim.canGetAndSetFMUstate:
+        return Result(NA, "declares no FMU state")
+    start, step = _experiment(subject.md)
+    inputs = _nudged_inputs(subject.md)
+    t1 = start + SHORT_RUN_STEPS * step
+    fmu = subject.instance("state")
+    fmu.initialize(start)
+    _steps(fmu, start, [step] * SHORT_RUN_STEPS, inputs)
+    state = fmu.slave.getFMUstate()
+    first = _steps(fmu, t1, [step] * SHORT_RUN_STEPS, inputs)
+    fmu.slave.setFMUstate(state)
+    again = _steps(fmu, t1, [step] * SHORT_RUN_STEPS, inputs)
+    serialized = fmu.slave.serializeFMUstate(state) if cosim.canSerializeFMUstate else None
+    fmu.slave.freeFMUstate(state)
+    fmu.close()
+    if not np.array_equal(first, again):
+        raise CheckFailed("the run after fmi2SetFMUstate differs")
+    if serialized is not None:
+        fresh = subject.instance("state_fresh")
+        restored = fresh.slave.deSerializeFMUstate(serialized)
+        fresh.slave.setFMUstate(restored)
+        fresh.slave.freeFMUstate(restored)
+        continued = _steps(fresh, t1, [step] * SHORT_RUN_STEPS, inputs)
+        fresh.close()
+        if not np.array_equal(first, continued):
+            raise CheckFailed("a fresh instance with the deserialized state continues differently")
+    return Result(OK)
+
+
+CHECK_FUNCTIONS: Dict[str, Callable[[Subject], Result]] = {
+    "validate": check_validate, "fmi": check_fmi, "c-host": check_c_host, "simulate": check_simulate,
+    "lifecycle": check_lifecycle, "var-step": check_variable_steps, "deps": check_dependencies,
+    "state": check_state,
+}
+
+
+def _run_one(function: Callable[[Subject], Result], subject: Subject) -> Result:
+    try:
+        return function(subject)
+    except CheckFailed as failure:
+        return Result(FAIL, str(failure))
+    except Exception as error:   # an FMU call that failed, an unreadable file: a failed check, not a crash
+        last = traceback.extract_tb(error.__traceback__)[-1]
+        return Result(FAIL, f"{type(error).__name__}: {error} ({Path(last.filename).name}:{last.lineno})")
+
+
+def check_fmus(paths: Sequence[Path], stop_time: Optional[float] = None,
+               checks: Sequence[str] = CHECKS) -> Dict[Path, Dict[str, Result]]:
+    """Run `checks` on every FMU of `paths`; {path: {check: Result}}."""
+    results: Dict[Path, Dict[str, Result]] = {}
+    with tempfile.TemporaryDirectory(prefix="flexarm_check_") as work:
+        work_dir = Path(work)
+        c_host = compile_c_host(work_dir) if "c-host" in checks else None
+        for number, path in enumerate(map(Path, paths)):
+            row: Dict[str, Result] = {}
+            try:   # unvalidated: validation is a check of its own, and the other checks need not wait for it
+                md = read_model_description(str(path), validate=False)
+            except Exception as error:
+                results[path] = {name: Result(FAIL, f"cannot read the FMU: {error}") for name in checks}
+                continue
+            subject = Subject(path, md, work_dir / f"{number}", c_host, stop_time)
+            subject.work_dir.mkdir()
+            for name in checks:
+                row[name] = _run_one(CHECK_FUNCTIONS[name], subject)
+            results[path] = row
+    return results
+
+
+def format_report(results: Dict[Path, Dict[str, Result]]) -> str:
+    """The table (one row per FMU), then the details of every check that did not pass."""
+    names = list(next(iter(results.values())).keys()) if results else list(CHECKS)
+    label = max([len("FMU")] + [len(p.name) for p in results])
+    widths = [max(len(n), 4) for n in names]
+    def line(first, cells):
+        return "  ".join([first.ljust(label)] + [c.ljust(w) for c, w in zip(cells, widths)]).rstrip()
+    lines = [line("FMU", names)] + [line(path.name, [row[n].status for n in names]) for path, row in results.items()]
+    details = [f"{path.name} {name}: {result.status}: {result.detail}"
+               for path, row in results.items() for name, result in row.items()
+               if result.status in (FAIL, SKIP) and result.detail]
+    return "\n".join(lines + ([""] + details if details else []))
+
+
+def passed(results: Dict[Path, Dict[str, Result]]) -> bool:
+    return all(r.status != FAIL for row in results.values() for r in row.values())
+
+
+# ---------------------------------------------------------------------------------- command line
+def default_fmus(all_products: bool) -> List[Path]:
+    """The project's FMUs (built if missing or stale); with `all_products` also the closed-loop
+    FMUs and SSP archives."""
+    from .build import ensure_fmus
+    from .runner import DEFAULT_FMU_DIR
+    return list(ensure_fmus(DEFAULT_FMU_DIR).values())
+
+
+def _command(args) -> int:
+    paths = args.fmus or default_fmus(args.all)
+    missing = [str(p) for p in paths if not Path(p).is_file()]
+    if missing:
+        print(f"flexarm check: no such file: {', '.join(missing)}")
+        return 2
+    results = check_fmus(paths, stop_time=args.stop_time)
+    print(format_report(results))
+    return 0 if passed(results) else 1
+
+
+def add_subcommand(subparsers) -> None:
+    """Register ``flexarm check`` on the CLI's subparsers; the handler is ``args.handler(args)``."""
+    parser = subparsers.add_parser("check", help="check FMUs: validation, FMI rules, C host, simulation",
+                                   description=__doc__.split("\n\n")[0],
+                                   epilog="Exit status: 0 all checks passed (or were skipped), 1 a check failed, "
+                                          "2 a file is missing.")
+    parser.add_argument("fmus", nargs="*", type=Path, metavar="FMU",
+                        help="FMU files (default: the project's FMUs, built if needed)")
+    parser.add_argument("--all", action="store_true",
+                        help="also build and check the closed-loop FMU and SSP of every paper case")
+    parser.add_argument("--stop-time", type=float,
+                        help="simulate only up to this time, s (default: each FMU's DefaultExperiment)")
+    parser.set_defaults(handler=_command)

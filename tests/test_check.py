@@ -1,0 +1,135 @@
+"""flexarm check: the project's FMUs pass every check; broken copies of a modelDescription are caught."""
+import argparse
+import xml.etree.ElementTree as ET
+import zipfile
+
+import pytest
+
+from orchestration.check import (CHECKS, FAIL, NA, OK, SKIP, add_subcommand, check_fmus, format_report,
+                                 model_description_problems, passed)
+
+
+def _xml(fmu) -> bytes:
+    with zipfile.ZipFile(fmu) as archive:
+        return archive.read("modelDescription.xml")
+
+
+def _variable(root, name):
+    return next(v for v in root.iter("ScalarVariable") if v.get("name") == name)
+
+
+def _index(root, name) -> int:
+    return [v.get("name") for v in root.iter("ScalarVariable")].index(name) + 1
+
+
+def _output_unknown(root, name):
+    index = str(_index(root, name))
+    return next(u for u in root.find("ModelStructure/Outputs") if u.get("index") == index)
+
+
+def _broken_copy(fmu, path, change):
+    """A copy of `fmu` at `path` whose modelDescription went through `change(root)`."""
+    root = ET.fromstring(_xml(fmu))
+    change(root)
+    with zipfile.ZipFile(fmu) as source, zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as target:
+        for item in source.infolist():
+            data = ET.tostring(root) if item.filename == "modelDescription.xml" else source.read(item)
+            target.writestr(item, data)
+    return path
+
+
+def test_project_fmus_follow_the_fmi_rules(fmu_dir):
+    for model, fmu in fmu_dir.items():
+        assert model_description_problems(_xml(fmu)) == [], model
+        root = ET.fromstring(_xml(fmu))
+        units = {u.get("name"): u for u in root.iter("Unit")}
+        if "rad" in units:
+            assert units["rad"].find("DisplayUnit").get("name") == "deg"
+
+
+def _drop_unit(root):
+    del _variable(root, "tau[1]").find("Real").attrib["unit"]
+
+
+def _dependency_on_an_output(root):
+    _output_unknown(root, "e[1]").set("dependencies", str(_index(root, "tau[1]")))
+
+
+def _calculated_parameter_start(root):
+    _variable(root, "W_norm").set("initial", "exact")
+
+
+def _parameter_computed(root):
+    _variable(root, "E").set("initial", "calculated")
+
+
+def _forgotten_output(root):
+    outputs = root.find("ModelStructure/Outputs")
+    outputs.remove(_output_unknown(root, "V_norm"))
+
+
+def _no_author(root):
+    del root.attrib["author"]
+
+
+def _fixed_steps(root):
+    root.find("CoSimulation").set("canHandleVariableCommunicationStepSize", "false")
+
+
+def _unknown_display_unit(root):
+    _variable(root, "y[1]").find("Real").set("displayUnit", "grad")
+
+
+@pytest.mark.parametrize("change, problem", [
+    (_drop_unit, "tau[1]: a Real variable without unit"),
+    (_dependency_on_an_output, "Outputs e[1]: dependency index"),
+    (_calculated_parameter_start, "W_norm: output with initial exact needs a start value"),
+    (_parameter_computed, "E: initial calculated is not allowed for a fixed parameter"),
+    (_forgotten_output, "ModelStructure/Outputs must list 6 variables in index order; missing V_norm"),
+    (_no_author, "fmiModelDescription has no author"),
+    (_fixed_steps, "canHandleVariableCommunicationStepSize must be true"),
+    (_unknown_display_unit, "y[1]: display unit grad is not defined for unit rad"),
+])
+def test_broken_model_descriptions_are_caught(fmu_dir, change, problem):
+    root = ET.fromstring(_xml(fmu_dir["NNTipController"]))
+    change(root)
+    problems = model_description_problems(ET.tostring(root))
+    assert any(problem in p for p in problems), problems
+
+
+def test_every_check_passes_on_the_project_fmus(fmu_dir):
+    results = check_fmus(list(fmu_dir.values()), stop_time=0.01)
+    report = format_report(results)
+    assert passed(results), report
+    for path, row in results.items():
+        assert list(row) == list(CHECKS)
+        assert row["validate"].status == row["fmi"].status == row["state"].status == OK, report
+        assert row["c-host"].status in (OK, SKIP)
+    assert results[fmu_dir["TipTrajectory"]]["deps"].status == NA      # no inputs
+    assert report.splitlines()[0].split() == ["FMU", *CHECKS]
+
+
+def test_undeclared_feedthrough_and_bad_structure_fail_the_check(fmu_dir, tmp_path):
+    def hide_feedthrough(root):
+        _output_unknown(root, "e[1]").set("dependencies", "")
+    hidden = _broken_copy(fmu_dir["NNTipController"], tmp_path / "Hidden.fmu", hide_feedthrough)
+    no_unit = _broken_copy(fmu_dir["TipTrajectory"], tmp_path / "NoUnit.fmu",
+                           lambda root: _variable(root, "y_d[1]").find("Real").attrib.pop("unit"))
+    results = check_fmus([hidden, no_unit], checks=("fmi", "deps"))
+    assert not passed(results)
+    assert results[hidden]["fmi"].status == OK
+    assert results[hidden]["deps"].status == FAIL and "e[1] changes with y[1]" in results[hidden]["deps"].detail
+    assert results[no_unit]["fmi"].status == FAIL and "y_d[1]: a Real variable without unit" in \
+        results[no_unit]["fmi"].detail
+    assert "Hidden.fmu deps: FAIL: undeclared direct dependencies" in format_report(results)
+
+
+def test_command_exit_status(fmu_dir, tmp_path, capsys):
+    parser = argparse.ArgumentParser()
+    add_subcommand(parser.add_subparsers(dest="command"))
+    broken = _broken_copy(fmu_dir["TipTrajectory"], tmp_path / "Broken.fmu", _no_author)
+    args = parser.parse_args(["check", str(broken), "--stop-time", "0.01"])
+    assert args.handler(args) == 1
+    assert "Broken.fmu fmi: FAIL: fmiModelDescription has no author" in capsys.readouterr().out
+    args = parser.parse_args(["check", str(tmp_path / "missing.fmu")])
+    assert args.handler(args) == 2
