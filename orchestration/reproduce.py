@@ -1,0 +1,273 @@
+"""``flexarm reproduce``: every run of the paper's section 5, evidence on the runs that diverged,
+Figs. 2-9 and a report that sets the paper's claims beside the measured numbers.
+
+Layout of the output directory DIR:
+
+* ``DIR/<scenario>/results.csv``, ``metrics.json``: each run of `scenarios.paper_scenarios`
+  (co-simulation), and for a run that diverged ``DIR/<scenario>/monolithic/`` (the same scenario
+  under the monolithic engine, when that engine is installed);
+* ``DIR/fig2.png`` .. ``fig9.png`` (`figures`), ``DIR/report.md`` (`report`);
+* ``DIR/metrics.json``: {"settings", "scenarios": [per run: its metrics, ``results_csv`` relative
+  to DIR, ``t_rest``, ``deflection``, ``zeros`` and, if it diverged, ``divergence``], "claims"}.
+
+The runs go to a pool of worker processes started with "spawn", so each loads its own FMUs
+(pythonfmu keeps one Python state per process); the FMU files are found or built once, before.
+"""
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as futures
+import importlib
+import importlib.util
+import multiprocessing
+import os
+import signal
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Dict, List, Mapping, Optional
+
+import numpy as np
+
+from . import figures, report
+from .cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from .divergence import classify
+from .master import DIVERGED, FAILED, INTERRUPTED
+from .results_file import read_results
+from .runner import METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario, write_json
+from .scenarios import DEFAULT_STEP, DEFAULT_STOP_TIME, Scenario, paper_scenarios
+from .system import ConfigurationError
+from .zeros import zeros_summary
+
+SUMMARY_JSON = "metrics.json"
+REPORT_MD = "report.md"
+MONOLITHIC_DIR = "monolithic"
+MONOLITHIC_MODULE = f"{__package__}.monolithic"
+#: Status of a scenario that was never run (the batch was interrupted before it started).
+NOT_RUN = "not run"
+CLI_DESCRIPTION = ("Run every case of the paper's section 5 in parallel processes (DIR/<run>/results.csv and "
+                   "metrics.json), examine each run that diverges (monolithic run, loop eigenvalue against the "
+                   "step), draw DIR/fig2.png .. fig9.png and write DIR/metrics.json and DIR/report.md, which "
+                   "sets each claim of the paper beside the measured numbers.")
+#: While runs go on, a progress line at least this often (s).
+HEARTBEAT_S = 60.0
+
+
+# ---- work done in the worker processes ---------------------------------------------------------------
+_started = None  # in a worker: the queue on which it announces each task it starts
+RUN, EVIDENCE = "run", "evidence"
+
+
+def _task_label(kind: str, name: str) -> str:
+    return name if kind == RUN else f"{name} ({kind})"
+
+
+def _init_worker(started) -> None:
+    """Workers leave Ctrl-C to the run in progress (`master.StopRequest`) and to the parent, and
+    announce the tasks they start on `started`, so the parent knows what is running."""
+    global _started
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _started = started
+
+
+def _cosim_task(scenario: Scenario, out_dir: Path, fmus: Mapping[str, Path]) -> Dict[str, object]:
+    _started.put(_task_label(RUN, scenario.name))
+    return run_scenario(scenario, out_dir, fmus=fmus, quiet=True)
+
+
+def _evidence_task(scenario: Scenario, cosim: Dict[str, object], out_dir: Path,
+                   fmus: Mapping[str, Path]) -> Dict[str, object]:
+    """Monolithic run and loop eigenvalue of a scenario whose co-simulation diverged, and the verdict."""
+    _started.put(_task_label(EVIDENCE, scenario.name))
+    evidence: Dict[str, object] = {}
+    monolithic = eigenvalue = None
+    if importlib.util.find_spec(MONOLITHIC_MODULE) is None:
+        evidence["monolithic"] = {"available": False, "reason": "the monolithic engine is not installed"}
+        evidence["loop_eigenvalue"] = None
+    else:
+        module = importlib.import_module(MONOLITHIC_MODULE)
+        mono_dir = out_dir / MONOLITHIC_DIR
+        try:
+            monolithic = run_scenario(replace(scenario, engine="monolithic"), mono_dir, fmus=fmus, quiet=True)
+            evidence["monolithic"] = {"available": True, "status": monolithic["status"],
+                                      "t_end": monolithic["t_end"], "message": monolithic["message"],
+                                      "t_invalid": monolithic.get("t_invalid"),
+                                      "results_csv": str(Path(scenario.name, MONOLITHIC_DIR, RESULTS_CSV))}
+        except Exception as error:  # recorded as evidence: one failed check must not end the batch
+            evidence["monolithic"] = {"available": False, "reason": f"the monolithic run failed: {error}"}
+        try:
+            eigenvalue = abs(float(module.loop_eigenvalue_estimate(scenario)))
+        except Exception as error:  # as above
+            evidence["loop_eigenvalue_error"] = str(error)
+        evidence["loop_eigenvalue"] = eigenvalue
+    evidence.update(classify(cosim, monolithic, eigenvalue))
+    return evidence
+
+
+# ---- the batch -----------------------------------------------------------------------------------------
+class _Progress:
+    """One line on stderr per finished run, and a heartbeat while runs go on."""
+
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.wall0 = time.monotonic()
+
+    def say(self, text: str) -> None:
+        if not self.quiet:
+            print(f"[{time.monotonic() - self.wall0:6.0f} s] {text}", file=sys.stderr, flush=True)
+
+
+def run_all(scenarios: List[Scenario], out_dir: Path, fmus: Mapping[str, Path], workers: int,
+            progress: _Progress) -> Dict[str, Dict[str, object]]:
+    """Run every scenario, then the evidence of each diverged one; {name: entry}.
+
+    An entry is the run's metrics plus ``divergence`` for a diverged run. On a first Ctrl-C the
+    runs not yet started are dropped (status `NOT_RUN`), the running ones stop at the end of
+    their step and keep what they computed.
+    """
+    entries: Dict[str, Dict[str, object]] = {s.name: {"status": NOT_RUN, "stop_time": s.stop_time,
+                                                      "step": s.step, "case": s.case, "controller": s.controller,
+                                                      "alpha": s.alpha} for s in scenarios}
+    context = multiprocessing.get_context("spawn")
+    started = context.Queue()
+    with futures.ProcessPoolExecutor(max_workers=max(1, min(workers, len(scenarios))), mp_context=context,
+                                     initializer=_init_worker, initargs=(started,)) as pool:
+        try:
+            _collect(pool, scenarios, out_dir, fmus, entries, started, progress)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+    return entries
+
+
+def _collect(pool, scenarios, out_dir, fmus, entries, started, progress) -> None:
+    """The body of `run_all`: submit, wait, record, submit the evidence of diverged runs."""
+    by_name = {s.name: s for s in scenarios}
+    pending: Dict[futures.Future, tuple] = {}
+    begun, ended = set(), set()  # task labels announced by the workers, and those whose result came
+    interrupted = False
+    for s in scenarios:
+        pending[pool.submit(_cosim_task, s, out_dir / s.name, fmus)] = (RUN, s.name)
+    total = len(pending)
+    done = 0
+
+    while pending:
+        try:
+            finished, _ = futures.wait(pending, timeout=HEARTBEAT_S, return_when=futures.FIRST_COMPLETED)
+        except KeyboardInterrupt:
+            if interrupted:
+                raise
+            interrupted = True
+            for future in pending:
+                future.cancel()
+            progress.say("interrupted: waiting for the running runs to stop (Ctrl-C again to abort)")
+            continue
+        while not started.empty():
+            begun.add(started.get())
+        for future in finished:
+            kind, name = pending.pop(future)
+            if future.cancelled():
+                continue
+            result = future.result()
+            done += 1
+            ended.add(_task_label(kind, name))
+            if kind == RUN:
+                entries[name] = result
+                line = f"{name}: {result['status']} at t = {result['t_end']:g} s"
+                if result["status"] == DIVERGED and not interrupted:
+                    pending[pool.submit(_evidence_task, by_name[name], result, out_dir / name, fmus)] = \
+                        (EVIDENCE, name)
+                    total += 1
+            else:
+                entries[name]["divergence"] = result
+                line = f"{name}: divergence classified '{result['classification']}'"
+            progress.say(f"{done}/{total} done, {len(begun - ended)} running - {line}")
+        if not finished:
+            progress.say(f"{done}/{total} done, running: {', '.join(sorted(begun - ended))}")
+
+
+def deflection_evidence(csv_path: Path) -> Dict[str, object]:
+    """From a results file: when the desired trajectory comes to rest and how the tip deflection decays.
+
+    t_rest: first written time from which every trajectory.y_d_dot[i] stays zero to the end
+    (None if it is still moving at the end). deflection: per link, the peak |plant.d[i]| over
+    the run and its max over the last quarter (the tail window of `metrics`).
+    """
+    results = read_results(csv_path)
+    links = (1, 2)
+    t = results.time
+    if not t.size:
+        return {"t_rest": None, "deflection": None}
+    moving = np.any([np.abs(results[f"trajectory.y_d_dot[{i}]"]) > 0 for i in links], axis=0)
+    t_rest = None
+    if not moving[-1]:
+        still_from = int(np.flatnonzero(moving)[-1]) + 1 if moving.any() else 0
+        t_rest = float(t[still_from])
+    tail = results.tail()
+    d = [np.abs(results[f"plant.d[{i}]"]) for i in links]
+    return {"t_rest": t_rest, "deflection": {"peak": [float(v.max()) for v in d],
+                                             "tail_max": [float(v[tail].max()) for v in d]}}
+
+
+def reproduce(out_dir: Path, fmus: Mapping[str, Path], *, stop_time: float = DEFAULT_STOP_TIME,
+              step: float = DEFAULT_STEP, workers: Optional[int] = None, quiet: bool = True) -> Dict[str, object]:
+    """Run section 5 into `out_dir`, write the figures, DIR/metrics.json and DIR/report.md; the summary."""
+    out_dir = Path(out_dir)
+    workers = workers or os.cpu_count() or 1
+    progress = _Progress(quiet)
+    scenarios = paper_scenarios(stop_time=stop_time, step=step)
+    progress.say(f"{len(scenarios)} runs to t = {stop_time:g} s, step {step:g} s, {workers} worker(s)")
+    entries = run_all(scenarios, out_dir, fmus, workers, progress)
+    summary_entries = []
+    for s in scenarios:
+        entry = {"name": s.name, **entries[s.name], "zeros": zeros_summary(s)}
+        csv_path = out_dir / s.name / RESULTS_CSV
+        if entry["status"] != NOT_RUN and csv_path.is_file():
+            entry["results_csv"] = str(Path(s.name, RESULTS_CSV))
+            entry["metrics_json"] = str(Path(s.name, METRICS_JSON))
+            entry.update(deflection_evidence(csv_path))
+        summary_entries.append(entry)
+    summary = {"settings": {"stop_time": stop_time, "step": step, "workers": workers},
+               "scenarios": summary_entries, "claims": report.assess_claims(summary_entries)}
+    write_json(out_dir / SUMMARY_JSON, summary)
+    for path in figures.draw_all(summary_entries, out_dir):
+        progress.say(f"wrote {path}")
+    (out_dir / REPORT_MD).write_text(report.render(summary))
+    progress.say(f"wrote {out_dir / SUMMARY_JSON} and {out_dir / REPORT_MD}")
+    return summary
+
+
+# ---- command line -------------------------------------------------------------------------------------
+def add_subcommand(subparsers) -> argparse.ArgumentParser:
+    """Register ``reproduce`` on the ``flexarm`` subparsers; its handler is ``args.handler``."""
+    parser = subparsers.add_parser("reproduce", help="run every case of the paper's section 5, draw Figs. 2-9 "
+                                   "and write a report", description=CLI_DESCRIPTION)
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--stop-time", type=float, default=DEFAULT_STOP_TIME,
+                        help=f"s (default {DEFAULT_STOP_TIME:g}, the paper's)")
+    parser.add_argument("--step", type=float, default=DEFAULT_STEP,
+                        help=f"communication step, s (default {DEFAULT_STEP:g})")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                        help="runs in parallel, one process each (default: the number of CPUs)")
+    parser.add_argument("--fmus", type=Path, help="directory of <model>.fmu files to use instead of building them")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.set_defaults(handler=run_command)
+    return parser
+
+
+def run_command(args) -> int:
+    """Handler of ``flexarm reproduce``. Exit code (those of `cli`): 0 when every run completed or
+    diverged, 1 when one failed, 130 when interrupted (what was computed is written);
+    ConfigurationError propagates to the caller."""
+    if args.workers < 1:
+        raise ConfigurationError(f"--workers must be at least 1, not {args.workers}")
+    summary = reproduce(args.out, find_fmus(args.fmus), stop_time=args.stop_time, step=args.step,
+                        workers=args.workers, quiet=args.quiet)
+    statuses = {entry["status"] for entry in summary["scenarios"]}
+    for claim in summary["claims"]:
+        print(f"claim {claim['number']}: {claim['verdict']} - {claim['paper']}")
+    print(f"wrote {args.out / REPORT_MD}")
+    if INTERRUPTED in statuses or NOT_RUN in statuses:
+        return EXIT_INTERRUPTED
+    return EXIT_FAILED if FAILED in statuses else EXIT_OK
