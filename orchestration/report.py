@@ -214,24 +214,37 @@ def _zeros_table(entries: Sequence[Entry]) -> List[str]:
     return lines
 
 
-def _divergence_section(entries: Sequence[Entry]) -> List[str]:
-    diverged = [e for e in entries if e["status"] == DIVERGED]
-    if not diverged:
-        return ["No run diverged."]
+def _monolithic_text(mono: Mapping[str, object]) -> str:
+    if not mono.get("available"):
+        return f"not available ({mono['reason']})"
+    text = f"{_ended(mono)}" if mono["status"] != COMPLETED else f"completed to t = {mono['t_end']:g} s"
+    text += (f"; tail max tip error {_fmt(mono.get('tail_max_tip_error'))} rad"
+             f"; t_invalid {_fmt(mono.get('t_invalid'))} s; results in {mono['results_csv']}")
+    return text + (f"; message: {mono['message']}" if mono.get("message") else "")
+
+
+def _unfinished_section(entries: Sequence[Entry]) -> List[str]:
+    """Each run that did not complete: when and how it ended, the deflection bound, the evidence."""
+    unfinished = [e for e in entries if e["status"] != COMPLETED]
+    if not unfinished:
+        return ["Every run completed."]
     lines = []
-    for e in diverged:
-        t_end, t_invalid = float(e["t_end"]), e.get("t_invalid")
+    for e in unfinished:
+        if e.get("t_end") is None:
+            lines.append(f"- **{e['name']}**: {e['status']}.")
+            continue
+        t_invalid = e.get("t_invalid")
         bound = (f"the small-deflection bound (|d|/l > {_fmt(e.get('deflection_ratio_limit'))}) was passed "
                  f"before, at t = {t_invalid:g} s, so the model was outside its validity from then on"
                  if t_invalid is not None else "the small-deflection bound was not passed before")
-        lines.append(f"- **{e['name']}** diverged at t = {t_end:g} s (step {e['step']:g} s); {bound}.")
+        lines.append(f"- **{e['name']}** {_ended(e)} (step {e['step']:g} s); {bound}.")
         if e.get("message"):
             lines.append(f"  - Co-simulation message: {e['message']}")
+        if e["status"] != DIVERGED:
+            continue
         evidence = e.get("divergence")
         if evidence:
-            mono = evidence["monolithic"]
-            if not mono.get("available"):
-                lines.append(f"  - Monolithic run: not available ({mono['reason']}).")
+            lines.append(f"  - Monolithic run of the same scenario: {_monolithic_text(evidence['monolithic'])}.")
             lines.append(f"  - Evidence: {evidence['reason']}.")
             lines.append(f"  - Classification: **{evidence['classification']}**.")
         else:
@@ -272,7 +285,7 @@ def render(summary: Mapping[str, object]) -> str:
               "it, not assessable when a run cannot show it (it diverged, or ended before the desired "
               "trajectory came to rest early enough for its last quarter to show the settled behaviour).", ""]
     lines += _claims_section(summary["claims"])
-    lines += ["## Runs that diverged", ""] + _divergence_section(entries)
+    lines += ["## Runs that did not complete", ""] + _unfinished_section(entries)
     lines += ["", "## Zeros of the linearised output y = theta + alpha d / l", "",
               "Transmission zeros of the arm linearised at its start state (all coordinates zero, tau = 0) from "
               "tau to y; a right-half-plane zero makes the output non-minimum phase.", ""] + _zeros_table(entries)

@@ -44,6 +44,9 @@ SUMMARY_JSON = "metrics.json"
 REPORT_MD = "report.md"
 MONOLITHIC_DIR = "monolithic"
 MONOLITHIC_MODULE = f"{__package__}.monolithic"
+#: What the summary keeps of the monolithic run's metrics (all of them are in its own metrics.json).
+MONOLITHIC_SUMMARY = ("status", "t_end", "message", "t_invalid", "rms_tip_error", "tail_max_tip_error",
+                      "wall_time_s")
 #: Status of a scenario that was never run (the batch was interrupted before it started).
 NOT_RUN = "not run"
 CLI_DESCRIPTION = ("Run every case of the paper's section 5 in parallel processes (DIR/<run>/results.csv and "
@@ -90,9 +93,8 @@ def _evidence_task(scenario: Scenario, cosim: Dict[str, object], out_dir: Path,
         mono_dir = out_dir / MONOLITHIC_DIR
         try:
             monolithic = run_scenario(replace(scenario, engine="monolithic"), mono_dir, fmus=fmus, quiet=True)
-            evidence["monolithic"] = {"available": True, "status": monolithic["status"],
-                                      "t_end": monolithic["t_end"], "message": monolithic["message"],
-                                      "t_invalid": monolithic.get("t_invalid"),
+            evidence["monolithic"] = {"available": True,
+                                      **{k: monolithic.get(k) for k in MONOLITHIC_SUMMARY},
                                       "results_csv": str(Path(scenario.name, MONOLITHIC_DIR, RESULTS_CSV))}
         except Exception as error:  # recorded as evidence: one failed check must not end the batch
             evidence["monolithic"] = {"available": False, "reason": f"the monolithic run failed: {error}"}

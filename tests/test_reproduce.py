@@ -3,7 +3,10 @@ classification, figures of a diverged run, and the zeros of the linearised outpu
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
+import queue
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +14,7 @@ import pytest
 
 from fmus.plant.arm_model import ArmModel
 from orchestration import divergence, figures, report, reproduce
+from orchestration.master import COMPLETED, DIVERGED, Outcome
 from orchestration.recorder import CsvRecorder
 from orchestration.scenarios import make_scenario, paper_scenarios
 from orchestration.zeros import linearise, plant_setup, rosenbrock_pencil, scenario_zeros, transmission_zeros
@@ -102,6 +106,40 @@ def test_divergence_classification():
     slow = divergence.classify(cosim, bounded, 500.0)    # 4e-3 s > 1e-3 s: the hold is stable
     assert slow["classification"] == divergence.UNDETERMINED
     assert divergence.classify(cosim, None, 5000.0)["classification"] == divergence.UNDETERMINED
+
+
+@pytest.fixture
+def stand_in_monolithic(monkeypatch):
+    """An ``orchestration.monolithic`` whose run diverges at t = 0.3 s and whose loop eigenvalue is -5000 1/s."""
+    name = reproduce.MONOLITHIC_MODULE
+    module = importlib.util.module_from_spec(importlib.util.spec_from_loader(name, loader=None))
+
+    def simulate(scenario, fmus, sink, progress, stop):
+        sink.begin(["controller.e[1]"], {})
+        for t in (0.0, 0.1, 0.2, 0.3):
+            sink.row(t, [t])
+        return Outcome(DIVERGED, 0.3, "diverged at t = 0.3 s")
+
+    module.simulate = simulate
+    module.loop_eigenvalue_estimate = lambda scenario: -5000.0
+    monkeypatch.setitem(sys.modules, name, module)
+    monkeypatch.setattr(reproduce, "_started", queue.Queue())
+    return module
+
+
+def test_evidence_of_a_diverged_run(stand_in_monolithic, tmp_path):
+    scenario = make_scenario(1, "proposed", stop_time=1.0, step=1e-3)
+    cosim = {"status": DIVERGED, "t_end": 0.28, "step": 1e-3, "stop_time": 1.0}
+    evidence = reproduce._evidence_task(scenario, cosim, tmp_path, {})
+    assert evidence["monolithic"]["status"] == DIVERGED and evidence["monolithic"]["t_end"] == 0.3
+    assert (tmp_path / evidence["monolithic"]["results_csv"].split("/", 1)[1]).is_file()
+    assert evidence["loop_eigenvalue"] == 5000.0
+    assert evidence["classification"] == divergence.ARM   # 0.3 s is close to 0.28 s
+
+    stand_in_monolithic.simulate = lambda scenario, fmus, sink, progress, stop: (
+        sink.begin([], {}), sink.row(0.0, []), sink.row(1.0, []), Outcome(COMPLETED, 1.0))[-1]
+    evidence = reproduce._evidence_task(scenario, cosim, tmp_path, {})
+    assert evidence["classification"] == divergence.COSIMULATION   # bounded, and 1e-3 s > 2 / 5000 s
 
 
 def _synthetic_csv(path: Path, t_end: float, moving_until: float) -> None:
