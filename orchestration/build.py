@@ -23,6 +23,7 @@ from typing import Dict, Mapping, Optional
 
 import fmus
 import pythonfmu
+from fmus.plant import native_library
 from fmus.slave_base import PACKAGE_VERSION
 from pythonfmu.builder import FmuBuilder
 
@@ -190,6 +191,7 @@ def build_fmu(model: str, module: str, out_dir: Path, loader: Optional[Path],
             shutil.copy2(source, package_dir / relative)
         if not _module_file(package_dir, module).is_file():
             raise BuildError(f"{model}: module {module} does not exist")
+        _add_plant_library(package_dir, module)
         script = work_dir / f"flexarm_{model}_slave.py"
         script.write_text(_slave_script(model, module))
         raw = work_dir / "raw" / f"{model}.fmu"
@@ -202,6 +204,20 @@ def build_fmu(model: str, module: str, out_dir: Path, loader: Optional[Path],
         target = out_dir / f"{model}.fmu"
         _finish_archive(raw, target, model, loader)
     return target
+
+
+def _add_plant_library(package_dir: Path, module: str) -> None:
+    """Put the compiled plant library (see fmus.plant.native_library) into the plant's FMU.
+
+    Without a C compiler the FMU runs the library's plain-Python twin, much slower.
+    """
+    if not module.startswith("fmus.plant."):
+        return
+    library = native_library.cached_library()
+    if library is None:
+        warnings.warn("no C compiler: FlexibleArm.fmu will run its slow plain-Python integrator")
+        return
+    shutil.copy2(library, package_dir / "plant" / "native" / native_library.LIBRARY_NAME)
 
 
 def _stamp_current(out_dir: Path, digest: str, models) -> bool:

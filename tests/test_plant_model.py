@@ -171,5 +171,5 @@ def test_integrator_matches_reference_and_ignores_communication_step(damping):
         for _ in range(int(round(1.0 / H))):
             x = integrator.advance(x, tau, H)
         finals.append(x)
-        np.testing.assert_allclose(x, reference, rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(finals[0], finals[1], rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(x, reference, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(finals[0], finals[1], rtol=1e-4, atol=1e-6)

@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from . import arm_terms
+from . import native_library
 from .modes import clamped_mass_modes
 
 MAX_MODES = 4
@@ -89,8 +90,12 @@ class ArmModel:
         self.n_q = 2 + n1 + n2
         self._mode_slices = (slice(2, 2 + n1), slice(2 + n1, 2 + n1 + n2))
         generated = arm_terms.terms(n1, n2)
-        self._mass_and_bias, self._coriolis_matrix = generated.mass_and_bias, generated.coriolis_matrix
-        self._p = tuple(self._terms_parameters()[name] for name in generated.PARAMETER_NAMES)
+        #: ``terms(q, qd, p, M, h)`` fills M(q) and h = C(q, qd) qd (the Python twin of the C library)
+        self.terms = generated.mass_and_bias
+        self._coriolis_matrix = generated.coriolis_matrix
+        #: the parameter tuple ``p`` of ``terms``
+        self.terms_parameters = tuple(float(self._terms_parameters()[name]) for name in generated.PARAMETER_NAMES)
+        self._p_array = native_library.as_c_array(self.terms_parameters)
         k = np.concatenate([np.zeros(2)] + [md.stiffness for md in self.modes])
         self.K = np.diag(k)
         self.D = np.diag(np.concatenate([np.asarray(p.joint_friction, float),
@@ -118,26 +123,35 @@ class ArmModel:
         """Clamped-mass natural frequencies, one array per link."""
         return [md.frequency_hz for md in self.modes]
 
+    def mass_and_bias(self, q, qd):
+        """(M(q), C(q, qdot) qdot) in one evaluation."""
+        M, h = np.empty((self.n_q, self.n_q)), np.empty(self.n_q)
+        q, qd = native_library.as_c_array(q), native_library.as_c_array(qd)
+        lib = native_library.library()
+        if lib is None:
+            self.terms(q, qd, self.terms_parameters, M, h)
+        else:
+            ptr = native_library.pointer
+            lib.flexarm_mass_and_bias(*self.n_modes, ptr(q), ptr(qd), ptr(self._p_array), ptr(M), ptr(h))
+        return M, h
+
     def mass_matrix(self, q):
         """M(q), symmetric positive definite."""
-        return np.array(self._mass_and_bias(q, np.zeros(self.n_q), self._p)[0])
+        return self.mass_and_bias(q, np.zeros(self.n_q))[0]
 
     def coriolis_matrix(self, q, qd):
         """C(q, qdot) in Christoffel form (Mdot - 2C skew-symmetric)."""
-        return np.array(self._coriolis_matrix(q, qd, self._p))
-
-    def mass_and_bias(self, q, qd):
-        """(M(q), C(q, qdot) qdot) in one evaluation."""
-        M, h = self._mass_and_bias(q, qd, self._p)
-        return np.array(M), np.array(h)
+        C = np.empty((self.n_q, self.n_q))
+        self._coriolis_matrix(np.asarray(q, float), np.asarray(qd, float), self.terms_parameters, C)
+        return C
 
     def acceleration(self, q, qd, tau):
         """qddot = M^-1 (B tau - C qdot - D qdot - K q)."""
-        M, h = self._mass_and_bias(q, qd, self._p)
-        rhs = -np.asarray(h) - self._d * qd - self._k * q
+        M, h = self.mass_and_bias(q, qd)
+        rhs = -h - self._d * qd - self._k * q
         rhs[0] += tau[0]
         rhs[1] += tau[1]
-        return np.linalg.solve(np.array(M), rhs)
+        return np.linalg.solve(M, rhs)
 
     def derivative(self, x, tau):
         """dx/dt of the state x = [q, qdot] under the joint torques tau."""
@@ -192,3 +206,4 @@ class ArmModel:
     def with_parameters(self, **changes):
         """A new model with some parameters changed."""
         return ArmModel(replace(self.params, **changes))
+

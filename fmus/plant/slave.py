@@ -58,9 +58,9 @@ class FlexibleArm(FlexarmSlave):
                 description="Bound on |d_i| / l_i of the small-deflection model; passing it logs a warning once")
         declare("divergence_ratio", "parameter", unit="1", start=1.0, min=0.0,
                 description="|d_i| / l_i beyond which the state is declared diverged (doStep returns fmi2Discard)")
-        declare("rtol", "parameter", unit="1", start=1e-5, min=1e-12, max=1e-2,
+        declare("rtol", "parameter", unit="1", start=1e-4, min=1e-12, max=1e-2,
                 description="Relative tolerance of the internal integrator")
-        declare("atol", "parameter", unit="1", start=1e-8, min=1e-15, max=1e-2,
+        declare("atol", "parameter", unit="1", start=1e-7, min=1e-15, max=1e-2,
                 description="Absolute tolerance of the internal integrator (rad, m and their rates)")
         declare("f", "calculatedParameter", shape=(2, MAX_MODES), unit="Hz",
                 description="Natural frequency of clamped-mass mode {j} of link {i} (0 beyond N[{i}])")
@@ -78,7 +78,8 @@ class FlexibleArm(FlexarmSlave):
         declare("tip_x", "output", unit="m", description="x coordinate of the tip of link 2")
         declare("tip_y", "output", unit="m", description="y coordinate of the tip of link 2")
         declare("deflection_ratio", "output", shape=(2,), unit="1", description="|d| / l of link {i}")
-        declare("energy", "output", unit="J", description="Kinetic plus elastic energy of the arm")
+        declare("energy", "output", unit="J", getter=lambda index: self.model.energy(self.x) if self.model else 0.0,
+                description="Kinetic plus elastic energy of the arm")
         self.model = None
         self.integrator = None
         self.x = None
@@ -105,7 +106,7 @@ class FlexibleArm(FlexarmSlave):
         self.f = np.zeros((2, MAX_MODES))
         for i, freq in enumerate(self.model.frequencies_hz):
             self.f[i, :len(freq)] = freq
-        self._publish(self.model.outputs(self.x, self.alpha), self.x)
+        self._publish(self.model.outputs(self.x, self.alpha))
 
     def advance(self, t, h):
         try:
@@ -124,7 +125,7 @@ class FlexibleArm(FlexarmSlave):
                      f"divergence_ratio = {self.divergence_ratio:g}; state kept at t = {t:.6g} s")
             return False
         self.x = x
-        self._publish(out, x)
+        self._publish(out)
         if np.any(ratio > self.deflection_ratio_limit):
             i = int(np.argmax(ratio))
             self.warn_once("small-deflection", f"t = {t + h:.6g} s: |d[{i + 1}]| / l[{i + 1}] = {ratio[i]:.3g} "
@@ -132,14 +133,13 @@ class FlexibleArm(FlexarmSlave):
                            "small-deflection model is no longer valid")
         return True
 
-    def _publish(self, out, x):
-        """Copy the outputs of state x (``out`` = model.outputs(x)) into the FMU variables."""
+    def _publish(self, out):
+        """Copy the outputs of a state (``out`` = model.outputs(x)) into the FMU variables."""
         self.theta, self.theta_dot = out.theta, out.theta_dot
         self.delta, self.delta_dot = out.delta, out.delta_dot
         self.d, self.y, self.y_dot, self.y_tip = out.d, out.y, out.y_dot, out.y_tip
         self.tip_x, self.tip_y = out.tip_x, out.tip_y
         self.deflection_ratio = out.deflection_ratio
-        self.energy = self.model.energy(x)
 
     # ---- FMU state: the integrator's state vector, carried step size and counters ----------------------
     def internal_state(self):

@@ -9,5 +9,9 @@ from importlib import import_module
 
 
 def terms(n1, n2):
-    """The generated module for N1 = n1, N2 = n2 modes: mass_and_bias, coriolis_matrix, PARAMETER_NAMES."""
+    """The generated module for N1 = n1, N2 = n2 modes.
+
+    ``mass_and_bias(q, qd, p, M, h)`` fills M (n x n) and h = C(q, qd) qd (n);
+    ``coriolis_matrix(q, qd, p, C)`` fills C; ``PARAMETER_NAMES`` is the layout of the tuple p.
+    """
     return import_module(f".n{n1}{n2}", __name__)
