@@ -6,7 +6,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from fmus.plant.arm_model import ArmModel, ArmParameters
-from fmus.plant.integrator import Ros34pw2Integrator
+from fmus.plant import native_library
+from fmus.plant.integrator import Ros34pw2Integrator, advance
 from fmus.plant.modes import clamped_mass_modes
 
 PAPER = ArmParameters()
@@ -173,3 +174,27 @@ def test_integrator_matches_reference_and_ignores_communication_step(damping):
         finals.append(x)
         np.testing.assert_allclose(x, reference, rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(finals[0], finals[1], rtol=1e-4, atol=1e-6)
+
+
+# ---- the C library and its Python twins --------------------------------------------------------------
+
+@pytest.mark.skipif(native_library.library() is None, reason="no C compiler: only the Python twins exist")
+@pytest.mark.parametrize("N", [(1, 4), (2, 2), (4, 3)])
+def test_c_library_matches_its_python_twins(N):
+    model = ArmModel(ArmParameters(N=N, damping=0.4, m_p=0.01, J_p=0.0005))
+    n = model.n_q
+    for q, qd in random_states(model, 5, seed=3):
+        M, h = model.mass_and_bias(q, qd)                      # C
+        M_py, h_py = np.empty((n, n)), np.empty(n)
+        model.terms(q, qd, model.terms_parameters, M_py, h_py)  # Python
+        np.testing.assert_allclose(M, M_py, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(h, h_py, rtol=1e-12, atol=1e-14)
+    integrator = Ros34pw2Integrator(model)
+    x_c = integrator.advance(model.initial_state(theta_dot=(1.0, -0.5)), (2.0, -1.0), 0.02)
+    x_py = model.initial_state(theta_dot=(1.0, -0.5))
+    control = np.array([1e-4, 1e-12, 0.0, 0.0])
+    status = advance(x_py, np.array([2.0, -1.0]), 0.02, control, 1e-4, 1e-7, np.diag(model.K).copy(),
+                     np.diag(model.D).copy(), model.terms_parameters, model.terms)
+    assert status == 0
+    np.testing.assert_allclose(x_c, x_py, rtol=1e-10, atol=1e-13)
+    assert integrator.steps == control[2]
