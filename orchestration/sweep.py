@@ -113,7 +113,7 @@ from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, TextI
 
 import numpy as np
 
-from .master import INTERRUPTED
+from .master import COMPLETED, DIVERGED, INTERRUPTED
 from .metrics import LoopMetrics
 from .progress import ProgressBar
 from .recorder import column_name
@@ -260,7 +260,7 @@ def _grid(table: Dict[str, Any], where: str) -> Tuple[Tuple[Axis, Tuple[Any, ...
         axis = Axis.parse(key)
         for value in values:
             if not _scalar_or_list(value):
-                raise ConfigurationError(f"{where}: '{key}' has a value that is not a string, number or list: {value!r}")
+                raise ConfigurationError(f"{where}: '{key}': {value!r} is not a string, number or list")
             axis.assign(value)
         axes.append((axis, tuple(values)))
     return tuple(axes)
@@ -268,10 +268,11 @@ def _grid(table: Dict[str, Any], where: str) -> Tuple[Tuple[Axis, Tuple[Any, ...
 
 def _distribution(key: str, value: Any) -> Distribution:
     if not isinstance(value, dict) or len(value) != 1 or next(iter(value)) not in DISTRIBUTIONS:
-        raise ConfigurationError(f"[random] '{key}' must be one of {{ {' | '.join(f'{d} = [...]' for d in DISTRIBUTIONS)} }}")
+        choices = " | ".join(f"{d} = [...]" for d in DISTRIBUTIONS)
+        raise ConfigurationError(f"[random] '{key}' must be one of {{ {choices} }}")
     kind, arguments = next(iter(value.items()))
-    if not isinstance(arguments, list) or not arguments:
-        raise ConfigurationError(f"[random] '{key}': {kind} needs a list")
+    if not isinstance(arguments, list) or not arguments or not all(_scalar_or_list(a) for a in arguments):
+        raise ConfigurationError(f"[random] '{key}': {kind} needs a list of values")
     if kind != "choice":
         if len(arguments) != 2 or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in arguments) \
                 or arguments[0] > arguments[1]:
@@ -294,8 +295,10 @@ def parse_spec(text: str, origin: str = "spec") -> SweepSpec:
     base_values = _table(base.pop("set", {}), "[base.set]")
     _check_keys(base, tuple(RUN_OPTIONS), "[base]")
     base = {name: _option(name, value) for name, value in base.items()}
-    for name in base_values:
+    for name, value in base_values.items():
         VariableRef.parse(name)
+        if isinstance(value, list) or not _scalar_or_list(value):
+            raise ConfigurationError(f"[base.set] {name}: {value!r} is not a string, number or boolean")
 
     grids = data.get("grid", {})
     grids = [grids] if isinstance(grids, dict) else grids
@@ -303,7 +306,7 @@ def parse_spec(text: str, origin: str = "spec") -> SweepSpec:
 
     random = dict(_table(data.get("random", {}), "[random]"))
     samples, seed = random.pop("n", None), random.pop("seed", 0)
-    if (random or samples is not None) and not random:
+    if samples is not None and not random:
         raise ConfigurationError("[random] has no axis to sample")
     if random and (not isinstance(samples, int) or isinstance(samples, bool) or samples < 1):
         raise ConfigurationError("[random] needs n, the number of samples (a positive integer)")
@@ -378,10 +381,13 @@ def expand(spec: SweepSpec) -> List[SweepRun]:
     """The runs of `spec` in spec order (grids in turn; in a grid the last axis varies fastest;
     each grid point with every random sample), each run once."""
     rng = np.random.default_rng(spec.seed)
-    samples = [{} for _ in range(spec.samples)] or [{}]
-    for sample in samples if spec.random_axes else ():
+    samples = []
+    for _ in range(spec.samples):
+        sample: Dict[str, Any] = {}
         for axis, distribution in spec.random_axes:
             sample.update(axis.assign(distribution.draw(rng)))
+        samples.append(sample)
+    samples = samples or [{}]
     runs: Dict[str, SweepRun] = {}
     for grid in spec.grids:
         for values in itertools.product(*(values for _, values in grid)):
@@ -544,7 +550,8 @@ def runs_to_do(spec: SweepSpec, runs: Sequence[SweepRun], out_dir: Path, resume:
     if header != columns:
         raise ConfigurationError(f"{path} has other columns than this sweep (swept FMU variables "
                                  f"{', '.join(spec.variable_columns) or 'none'}); use another --out")
-    kept = [row for row in rows if row["status"] not in RETRIED]
+    # a row cut short (the sweep killed while writing it) has missing cells: it is run again
+    kept = [row for row in rows if row["status"] not in RETRIED and None not in row and None not in row.values()]
     if len(kept) < len(rows):
         _rewrite(path, columns, kept)
     done = {row["run_id"] for row in kept}
@@ -594,7 +601,8 @@ class NoSweepProgress:
 
 
 def _failed(status: str) -> bool:
-    return status not in ("completed", "diverged")
+    """A run without a result: neither completed nor diverged (divergence is a result)."""
+    return status not in (COMPLETED, DIVERGED)
 
 
 # -- the cluster and the sweep ------------------------------------------------------------------------------
@@ -612,7 +620,7 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None) 
 
     if scheduler is not None:
         if workers is not None:
-            raise ConfigurationError("--workers sizes a local cluster; with --scheduler the cluster has its own workers")
+            raise ConfigurationError("--workers sizes a local cluster; a --scheduler's cluster has its own workers")
         try:
             client = Client(scheduler, timeout="20s")
         except (OSError, TimeoutError) as e:
@@ -627,7 +635,7 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None) 
     workers = machine_workers() if workers is None else workers
     if workers < 1:
         raise ConfigurationError(f"--workers must be at least 1, not {workers}")
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                       silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         yield client
 

@@ -125,19 +125,21 @@ def _metrics_vs(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric
 @dataclass
 class Cell:
     status: str                      # "bounded", "div", "fail"
-    error: Optional[float]
-    invalid: bool
+    error: Optional[float] = None    # tail tip error of a bounded cell
+    t_end: Optional[float] = None    # earliest end of a diverged run
+    invalid: bool = False
 
 
 def _cell(rows: Sequence[Dict[str, str]]) -> Cell:
     """The worst of the runs of one map cell."""
     if any(r["status"] in FAILED_STATUSES for r in rows):
-        return Cell("fail", None, False)
-    if any(r["status"] not in BOUNDED for r in rows):
-        return Cell("div", None, False)
+        return Cell("fail")
+    diverged = [_number(r.get("t_end", "")) for r in rows if r["status"] not in BOUNDED]
+    if diverged:
+        return Cell("div", t_end=min((t for t in diverged if t is not None), default=None))
     errors = [tail_tip_error(r) for r in rows]
-    return Cell("bounded", None if None in errors else max(errors),
-                any(r.get("t_invalid", "") != "" for r in rows))
+    return Cell("bounded", error=None if None in errors else max(errors),
+                invalid=any(r.get("t_invalid", "") != "" for r in rows))
 
 
 def _stability_map(maps: List[Tuple[str, PlotAxis, PlotAxis, List[Dict[str, str]]]], path: Path) -> None:
@@ -145,7 +147,8 @@ def _stability_map(maps: List[Tuple[str, PlotAxis, PlotAxis, List[Dict[str, str]
     errors = [e for e in errors if e is not None and e > 0]
     norm = LogNorm(min(errors), max(errors) if max(errors) > min(errors) else 10 * min(errors)) if errors else None
     colormap = plt.get_cmap("viridis")
-    fig, panels = plt.subplots(1, len(maps), figsize=(5.5 * len(maps), 4.8), squeeze=False)
+    fig, panels = plt.subplots(1, len(maps), figsize=(5.5 * len(maps) + 1, 4.8), squeeze=False,
+                               layout="constrained")
     for panel, (name, x_axis, y_axis, rows) in zip(panels[0], maps):
         xs = sorted({_number(r[x_axis.column]) for r in rows} - {None})
         ys = sorted({_number(r[y_axis.column]) for r in rows} - {None})
@@ -160,9 +163,10 @@ def _stability_map(maps: List[Tuple[str, PlotAxis, PlotAxis, List[Dict[str, str]
                     shade = float(norm(max(cell.error, norm.vmin)))
                     colour, text = colormap(shade), f"{cell.error:.2g}"
                     text_colour = "black" if shade > 0.6 else "white"   # viridis is light at the top
+                elif cell.status == "div":
+                    colour, text = "0.6", "div" + (f"\nt={cell.t_end:.3g} s" if cell.t_end is not None else "")
                 else:
-                    colour, text = {"div": ("0.6", "div"), "fail": ("firebrick", "fail")}.get(
-                        cell.status, ("0.9", "?"))
+                    colour, text = ("firebrick", "fail") if cell.status == "fail" else ("0.9", "?")
                 panel.add_patch(plt.Rectangle((i - 0.5, j - 0.5), 1, 1, color=colour))
                 panel.text(i, j, text + ("*" if cell.invalid else ""), ha="center", va="center", fontsize=8,
                            color=text_colour)
@@ -176,7 +180,7 @@ def _stability_map(maps: List[Tuple[str, PlotAxis, PlotAxis, List[Dict[str, str]
     if norm is not None:
         mappable = plt.cm.ScalarMappable(norm=norm, cmap=colormap)
         fig.colorbar(mappable, ax=panels[0].tolist(), label="tail tip error (rad), bounded runs")
-    fig.suptitle("Bounded runs coloured by tail tip error; div = diverged, fail = failed; "
+    fig.suptitle("Bounded runs coloured by tail tip error; div = diverged (at t), fail = failed; "
                  "* = beyond the small-deflection range", fontsize=9)
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -195,19 +199,20 @@ def _summary(description: str, rows: Sequence[Dict[str, str]], axes: Sequence[Pl
         line = f"- **{name}**: {len(members)} runs, {len(bounded)} completed"
         if bounded:
             error, best = min(bounded, key=lambda pair: pair[0])
-            where = ", ".join(f"{a.label}={best.get(a.column, '')}" for a in axes)
+            where = ", ".join(f"{a.label} = {best[a.column]}" for a in axes if best.get(a.column, "") != "")
             line += f"; lowest tail tip error {error:.3g} rad at {where}"
         lines.append(line)
     lines.append("")
     if len(rows) <= MAX_TABLE_ROWS:
         shown = sorted(rows, key=lambda r: [(_number(r.get(a.column, "")) is None, _number(r.get(a.column, "")) or 0,
                                              r.get(a.column, "")) for a in axes])
-        head = [a.label for a in axes] + ["status", "tail tip error (rad)"] + \
+        head = [a.label for a in axes] + ["status", "t_end (s)", "tail tip error (rad)"] + \
             [f"RMS tip error {i} (rad)" for i in range(1, LINKS + 1)] + ["run_id"]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for r in shown:
             error = tail_tip_error(r) if r["status"] in BOUNDED else None
-            cells = [r.get(a.column, "") for a in axes] + [r["status"], f"{error:.3g}" if error is not None else ""]
+            cells = [r.get(a.column, "") for a in axes] + [r["status"], r.get("t_end", ""),
+                                                            f"{error:.3g}" if error is not None else ""]
             cells += [f"{_number(r.get(f'rms_tip_error[{i}]', '')):.3g}" if r["status"] in BOUNDED
                       and _number(r.get(f"rms_tip_error[{i}]", "")) is not None else "" for i in range(1, LINKS + 1)]
             lines.append("| " + " | ".join(cells + [r["run_id"]]) + " |")
