@@ -150,7 +150,8 @@ def _forget_modules(*prefixes: str) -> None:
         del sys.modules[name]
 
 
-def _write_entry(archive: zipfile.ZipFile, name: str, data: bytes, executable: bool = False) -> None:
+def write_zip_entry(archive: zipfile.ZipFile, name: str, data: bytes, executable: bool = False) -> None:
+    """Add `name` with the fixed timestamp and permissions of a reproducible archive."""
     info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
     info.compress_type = zipfile.ZIP_DEFLATED
     info.external_attr = (0o755 if executable else 0o644) << 16
@@ -170,7 +171,7 @@ def _finish_archive(raw: Path, target: Path, model: str, loader: Optional[Path])
     partial = target.with_name(f".{target.name}.partial")
     with zipfile.ZipFile(partial, "w") as archive:
         for name in sorted(entries):
-            _write_entry(archive, name, entries[name], executable=name.startswith("binaries/"))
+            write_zip_entry(archive, name, entries[name], executable=name.startswith("binaries/"))
     os.replace(partial, target)
 
 

@@ -1,0 +1,312 @@
+"""The paper's closed loop as an SSP 1.0 package, and SSP packages as systems of the orchestrator.
+
+`write_ssp` packs a scenario of `orchestration.scenarios` (its instances, connections and start
+values) into ``FILE.ssp``: a zip archive with ``SystemStructure.ssd`` and the three FMUs under
+``resources/``. The SSD holds
+
+* one Component per instance, with a Connector for every input it is fed and every output the
+  orchestrator records for the scenario (type and unit of the FMU variable);
+* the scenario's Connections;
+* the scenario's start values as an inline ParameterSet in each Component's ParameterBindings;
+* the units of the connectors, the DefaultExperiment (start and stop time) and an annotation
+  ``org.flexarm-cosim.scenario`` with the case, controller, alpha, master algorithm, step and
+  output interval, which SSP 1.0 has no element for.
+
+`read_ssp_system` reads such a package (or any SSP 1.0 package of FMI 2.0 co-simulation components
+in one flat system) back into the orchestrator's `system.SystemSpec`, so that the orchestrator can
+run it (``flexarm run --ssp FILE.ssp``).
+
+fmpy 0.3.32 simulates an SSP with ``fmpy.ssp.simulation.simulate_ssp``; `simulate_with_fmpy`
+calls it the way it needs to be called. Its limits:
+
+* fixed-step Jacobi: every component steps from t with the inputs it was given at the previous
+  step, then all connections are copied; a direct-feedthrough output (the controller's torque) is
+  therefore computed from the inputs of the step start, one step later than in the orchestrator;
+* every connector starts at 0.0: the first step runs with all inputs 0, not with the outputs
+  after initialization (the desired angle of link 2 starts at cos 0 = 1, but the controller sees
+  0 during the first step);
+* ParameterBindings in the SSD are read but never applied: start values reach the FMUs only
+  through the ``parameter_set`` argument (names ``instance.variable``), which `simulate_with_fmpy`
+  builds from the bindings; a Boolean parameter is set true whatever its value;
+* the DefaultExperiment and any step size in the SSD are ignored (stop time 1 s and 100 steps
+  unless given);
+* the time loop adds the step to the time (``time += step``), so the number of steps may be one
+  more than stop / step; each result row is labelled with the time *before* its step while it
+  holds the outputs *after* it: row t_k holds the values at t_k + h;
+* transformations on connections are ignored (fmpy looks for them in the ssd namespace, the
+  schema puts them in ssc);
+* an input connector without a connection breaks the simulation; output connectors are read with
+  one fmi2GetReal call each per step, so every recorded signal costs time.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+from xml.etree.ElementTree import Element, SubElement, fromstring, register_namespace, tostring
+
+from fmpy.model_description import ModelVariable
+from fmpy.ssp.simulation import simulate_ssp
+from fmpy.ssp.ssd import Component, Parameter, ParameterSet, System, read_ssd
+
+from fmus.slave_base import AUTHOR, LICENSE, PACKAGE_VERSION, base_unit_exponents
+from .build import write_zip_entry
+from .scenarios import CASES, CONTROLLER_MODELS, Scenario, make_scenario
+from .system import Connection, ConfigurationError, SystemPlan, SystemSpec, VariableRef, plan_system
+
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "fx": "urn:flexarm-cosim:ssp:1",
+}
+for _prefix, _uri in NS.items():
+    register_namespace(_prefix, _uri)
+
+SSD_NAME = "SystemStructure.ssd"
+FMU_TYPE = "application/x-fmu-sharedlibrary"
+SCENARIO_ANNOTATION = "org.flexarm-cosim.scenario"
+SYSTEM_NAME = "ClosedLoop"
+
+
+def _q(prefix: str, tag: str) -> str:
+    return f"{{{NS[prefix]}}}{tag}"
+
+
+@dataclass
+class SspSystem:
+    """An SSP package read for the orchestrator: the system and the run settings stored with it."""
+
+    spec: SystemSpec
+    stop_time: Optional[float]
+    step: Optional[float] = None
+    master: Optional[str] = None
+    output_interval: Optional[float] = None
+    scenario: Dict[str, str] = field(default_factory=dict)   # case, controller, alpha when written here
+
+
+# ------------------------------------------------------------------------------------------ writing
+def write_ssp(scenario: Scenario, fmus: Dict[str, Path], out: Path) -> Path:
+    """Write `scenario` with the FMU files `fmus` (by model name) as the SSP package `out`."""
+    plan = plan_system(scenario.system(fmus))
+    root = Element(_q("ssd", "SystemStructureDescription"), dict(
+        version="1.0", name=scenario.name, description=f"{scenario.name}: the closed loop of Fig. 1 of Tang, "
+        "Sun, Sun, Hu (IJCAS 2006), NN tip control of a two-link flexible arm",
+        author=AUTHOR, license=LICENSE, fileversion=PACKAGE_VERSION,
+        generationTool=f"flexarm-cosim {PACKAGE_VERSION}"))
+    system = SubElement(root, _q("ssd", "System"), dict(name=SYSTEM_NAME))
+    elements = SubElement(system, _q("ssd", "Elements"))
+    for unit in plan.units:
+        _component_xml(elements, unit, scenario)
+    connections = SubElement(system, _q("ssd", "Connections"))
+    for connection in scenario.system(fmus).connections:
+        SubElement(connections, _q("ssd", "Connection"), dict(
+            startElement=connection.source.instance, startConnector=connection.source.name,
+            endElement=connection.target.instance, endConnector=connection.target.name))
+    root.append(_units_xml(plan))
+    SubElement(root, _q("ssd", "DefaultExperiment"), dict(startTime="0.0", stopTime=repr(scenario.stop_time)))
+    annotation = SubElement(SubElement(root, _q("ssd", "Annotations")), _q("ssc", "Annotation"),
+                            dict(type=SCENARIO_ANNOTATION))
+    settings = dict(case=str(scenario.case), controller=scenario.controller, alpha=repr(scenario.alpha),
+                    master=scenario.master, stepSize=repr(scenario.step))
+    if scenario.effective_output_interval() is not None:
+        settings["outputInterval"] = repr(scenario.effective_output_interval())
+    SubElement(annotation, _q("fx", "Scenario"), settings)
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    entries = {SSD_NAME: tostring(root, encoding="UTF-8", xml_declaration=True)}
+    for unit in plan.units:
+        entries[_source(unit.path)] = Path(unit.path).read_bytes()
+    partial = out.with_name(f".{out.name}.partial")
+    with zipfile.ZipFile(partial, "w") as archive:
+        for name in sorted(entries):
+            write_zip_entry(archive, name, entries[name])
+    partial.replace(out)
+    return out
+
+
+def _source(fmu: Path) -> str:
+    return f"resources/{Path(fmu).name}"
+
+
+def _component_xml(parent: Element, unit, scenario: Scenario) -> None:
+    component = SubElement(parent, _q("ssd", "Component"), dict(
+        name=unit.name, type=FMU_TYPE, source=_source(unit.path), description=unit.description.description or ""))
+    connectors = SubElement(component, _q("ssd", "Connectors"))
+    for variable, _ in unit.inputs:
+        _connector_xml(connectors, variable)
+    for variable in unit.outputs:
+        _connector_xml(connectors, variable)
+    if unit.values:
+        bindings = SubElement(component, _q("ssd", "ParameterBindings"))
+        values = SubElement(SubElement(bindings, _q("ssd", "ParameterBinding")), _q("ssd", "ParameterValues"))
+        parameter_set = SubElement(values, _q("ssv", "ParameterSet"), dict(version="1.0", name=f"{scenario.name}.{unit.name}"))
+        parameters = SubElement(parameter_set, _q("ssv", "Parameters"))
+        for variable, value in unit.values:
+            parameter = SubElement(parameters, _q("ssv", "Parameter"), dict(name=variable.name))
+            SubElement(parameter, _q("ssv", variable.type), _typed_value(variable, value))
+
+
+def _connector_xml(parent: Element, variable: ModelVariable) -> None:
+    connector = SubElement(parent, _q("ssd", "Connector"), dict(name=variable.name, kind=variable.causality))
+    SubElement(connector, _q("ssc", variable.type), dict(unit=variable.unit) if variable.unit else {})
+
+
+def _typed_value(variable: ModelVariable, value) -> Dict[str, str]:
+    if variable.type == "Real":
+        return dict(value=repr(float(value)), **(dict(unit=variable.unit) if variable.unit else {}))
+    if variable.type == "Boolean":
+        return dict(value="true" if value else "false")
+    return dict(value=str(int(value)))
+
+
+def _units_xml(plan: SystemPlan) -> Element:
+    """ssd:Units: every unit of a connector, with its SI base-unit exponents."""
+    names = sorted({v.unit for u in plan.units for v in [*(i for i, _ in u.inputs), *u.outputs] if v.unit})
+    units = Element(_q("ssd", "Units"))
+    for name in names:
+        unit = SubElement(units, _q("ssc", "Unit"), dict(name=name))
+        SubElement(unit, _q("ssc", "BaseUnit"), {k: str(v) for k, v in base_unit_exponents(name).items()})
+    return units
+
+
+# ------------------------------------------------------------------------------------------ reading
+def _read(ssp: Path):
+    ssp = Path(ssp)
+    if not ssp.is_file():
+        raise ConfigurationError(f"SSP file not found: {ssp}")
+    try:
+        ssd = read_ssd(str(ssp))
+    except Exception as error:     # not a zip, no SystemStructure.ssd, schema violations
+        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise ConfigurationError(f"{ssp} is not a readable SSP 1.0 package: {first}") from None
+    components = []
+    for element in ssd.system.elements:
+        if not isinstance(element, Component):
+            raise ConfigurationError(f"{ssp}: only a flat system of components is supported, "
+                                     f"not {type(element).__name__} '{element.name}'")
+        if element.type not in (None, FMU_TYPE):
+            raise ConfigurationError(f"{ssp}: component '{element.name}' is a {element.type}, not an FMU")
+        components.append(element)
+    for connection in ssd.system.connections:
+        if connection.startElement is None or connection.endElement is None:
+            raise ConfigurationError(f"{ssp}: connections to the system's own connectors are not supported")
+    # fmpy looks for transformations in the wrong namespace and never finds one: look here
+    with zipfile.ZipFile(ssp) as archive:
+        root = fromstring(archive.read(SSD_NAME))
+    for connection in root.iter(_q("ssd", "Connection")):
+        if any(child.tag.endswith("Transformation") for child in connection):
+            raise ConfigurationError(f"{ssp}: the connection to {connection.get('endElement')}."
+                                     f"{connection.get('endConnector')} has a transformation, which is not supported")
+    return ssd, components
+
+
+def _parameters(component: Component) -> List[Parameter]:
+    parameters = []
+    for binding in component.parameterBindings:
+        if binding.prefix or binding.parameterMapping:
+            raise ConfigurationError(f"component '{component.name}': parameter bindings with a prefix or a "
+                                     f"parameter mapping are not supported")
+        for parameter_set in binding.parameterValues:
+            parameters += parameter_set.parameters
+    return parameters
+
+
+def fmpy_parameter_set(ssp: Path) -> ParameterSet:
+    """The start values of the SSD's ParameterBindings as the one ParameterSet ``simulate_ssp`` applies
+    (names ``instance.variable``)."""
+    _, components = _read(ssp)
+    return ParameterSet(name="bindings", parameters=[
+        Parameter(name=f"{c.name}.{p.name}", type=p.type, value=p.value, unit=p.unit)
+        for c in components for p in _parameters(c)])
+
+
+def _stored_settings(ssp: Path) -> Tuple[Optional[float], Dict[str, str]]:
+    """The DefaultExperiment's stop time (or None) and the attributes of the scenario annotation."""
+    with zipfile.ZipFile(ssp) as archive:
+        root = fromstring(archive.read(SSD_NAME))
+    experiment = root.find(_q("ssd", "DefaultExperiment"))
+    stop = None if experiment is None or experiment.get("stopTime") is None else float(experiment.get("stopTime"))
+    for annotation in root.iterfind(f"{_q('ssd', 'Annotations')}/{_q('ssc', 'Annotation')}"):
+        node = annotation.find(_q("fx", "Scenario"))
+        if annotation.get("type") == SCENARIO_ANNOTATION and node is not None:
+            return stop, dict(node.attrib)
+    return stop, {}
+
+
+def read_ssp_system(ssp: Path, unzip_dir: Path) -> SspSystem:
+    """The SSP package `ssp` as a system of the orchestrator; its FMUs are extracted into `unzip_dir`,
+    which must outlive the run.
+
+    Instances: the components (FMU at their ``source``); connections: the SSD's; start values: the
+    ParameterBindings; recorded: every output connector. Raises ConfigurationError for what the
+    orchestrator cannot run (nested systems, transformations, parameter mappings).
+    """
+    ssp = Path(ssp)
+    ssd, components = _read(ssp)
+    unzip_dir = Path(unzip_dir)
+    with zipfile.ZipFile(ssp) as archive:
+        archive.extractall(unzip_dir)
+    instances = {}
+    for component in components:
+        path = (unzip_dir / component.source).resolve()
+        if unzip_dir.resolve() not in path.parents or not path.is_file():
+            raise ConfigurationError(f"{ssp}: component '{component.name}' refers to {component.source}, "
+                                     f"which is not a file in the package")
+        instances[component.name] = path
+    spec = SystemSpec(
+        instances=instances,
+        connections=[Connection(VariableRef(c.startElement, c.startConnector), VariableRef(c.endElement, c.endConnector))
+                     for c in ssd.system.connections],
+        values={VariableRef(c.name, p.name): p.value for c in components for p in _parameters(c)},
+        record=[VariableRef(c.name, k.name) for c in components for k in c.connectors if k.kind == "output"])
+    stop, settings = _stored_settings(ssp)
+    return SspSystem(spec=spec, stop_time=stop,
+                     step=float(settings["stepSize"]) if "stepSize" in settings else None,
+                     master=settings.get("master"),
+                     output_interval=float(settings["outputInterval"]) if "outputInterval" in settings else None,
+                     scenario={key: settings[key] for key in ("case", "controller", "alpha") if key in settings})
+
+
+def simulate_with_fmpy(ssp: Path, stop_time: Optional[float] = None, step: Optional[float] = None):
+    """``fmpy.ssp.simulation.simulate_ssp`` with the SSD's start values, stop time and step (from the
+    DefaultExperiment and the scenario annotation unless given); returns its structured array, rows
+    labelled with the time before each step (see the module docstring)."""
+    stored_stop, settings = _stored_settings(Path(ssp))
+    stop = stop_time if stop_time is not None else stored_stop
+    step = step if step is not None else float(settings["stepSize"]) if "stepSize" in settings else None
+    if stop is None or step is None or not (math.isfinite(stop) and math.isfinite(step) and step > 0):
+        raise ConfigurationError(f"{ssp}: give the stop time and the step, the package does not hold them")
+    return simulate_ssp(str(ssp), start_time=0.0, stop_time=stop, step_size=step,
+                        parameter_set=fmpy_parameter_set(Path(ssp)))
+
+
+# ------------------------------------------------------------------------------------------ command line
+def _export(args) -> int:
+    from .runner import find_fmus
+    scenario = make_scenario(args.case, args.controller, args.alpha, **(
+        dict(stop_time=args.stop_time) if args.stop_time is not None else {}),
+        **(dict(step=args.step) if args.step is not None else {}))
+    path = write_ssp(scenario, find_fmus(args.fmus), args.out)
+    print(f"{scenario.name}: wrote {path}")
+    return 0
+
+
+def add_subcommand(subparsers) -> None:
+    """Register ``flexarm export-ssp`` on the CLI's subparsers; the handler is ``args.handler(args)``."""
+    parser = subparsers.add_parser(
+        "export-ssp", help="write a paper case as an SSP 1.0 package",
+        description="Write one of the paper's cases (FMUs, connections, start values) as an SSP 1.0 package "
+                    "that fmpy.ssp.simulation.simulate_ssp, OMSimulator and `flexarm run --ssp` can run.")
+    parser.add_argument("--case", type=int, choices=sorted(CASES), required=True)
+    parser.add_argument("--controller", choices=sorted(CONTROLLER_MODELS), required=True)
+    parser.add_argument("--alpha", type=float, help="output redefinition factor (default: the case's first)")
+    parser.add_argument("--stop-time", type=float, help="stop time of the DefaultExperiment, s (default 20)")
+    parser.add_argument("--step", type=float, help="communication step stored with the package, s (default 1e-4)")
+    parser.add_argument("--fmus", type=Path, help="directory of <model>.fmu files to pack instead of building them")
+    parser.add_argument("--out", type=Path, required=True, help="the .ssp file to write")
+    parser.set_defaults(handler=_export)
