@@ -752,20 +752,22 @@ Spec format, cluster use and FMU files: see the docstring of orchestration.sweep
 
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:
-    """Add ``sweep`` to the ``flexarm`` command's subparsers; the handler is ``args.func(args)``."""
+    """Add ``sweep`` to the ``flexarm`` command's subparsers; the handler is ``args.handler(args)``."""
     parser = subparsers.add_parser("sweep", help="run a parameter sweep on a Dask cluster, or plot one",
                                    description="Run the runs of a sweep spec (TOML) on a Dask cluster.",
                                    epilog=SWEEP_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("spec", nargs="?", type=Path, help="sweep spec (TOML)")
-    parser.add_argument("--out", type=Path, help="output directory of the sweep")
+    parser.add_argument("spec", nargs="?", type=Path, metavar="SPEC", help="sweep spec (TOML)")
+    parser.add_argument("--out", type=Path, metavar="DIR", help="output directory of the sweep")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="Dask scheduler to use, e.g. tcp://host:8786 (default: a local cluster)")
-    parser.add_argument("--workers", type=int, help="worker processes of the local cluster (default: one per CPU)")
+    parser.add_argument("--workers", type=int, metavar="N", help="worker processes of the local cluster (default: one per CPU)")
     parser.add_argument("--resume", action="store_true", help="continue the sweep in --out, skipping done runs")
-    parser.add_argument("--fmus", type=Path, help="directory of <model>.fmu files to use instead of building them")
+    parser.add_argument("--fmus", type=Path, metavar="DIR",
+                        help="directory of <model>.fmu files to use instead of building them (on a cluster: a "
+                             "directory every worker reads at the same path)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="plot the sweep in DIR instead of running one")
-    parser.set_defaults(func=command)
+    parser.set_defaults(handler=command)
     return parser
 
 

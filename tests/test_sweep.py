@@ -1,13 +1,12 @@
 """Sweeps: spec parsing and expansion, runs on a local Dask cluster equal to runs made one by
 one, resume, failed runs as rows, the command line and the plots."""
-import argparse
 import csv
 import io
 import shutil
 
 import pytest
 
-from orchestration import sweep
+from orchestration import cli, sweep
 from orchestration.runner import run_scenario
 from orchestration.system import ConfigurationError
 
@@ -207,10 +206,7 @@ def test_a_worker_that_cannot_read_an_fmu_records_an_error(fmu_dir, tmp_path):
 # -- command line and plots ---------------------------------------------------------------------------
 
 def flexarm_sweep(argv):
-    parser = argparse.ArgumentParser(prog="flexarm")
-    sweep.add_subcommand(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["sweep", *argv])
-    return args.func(args)
+    return cli.main(["sweep", *argv])
 
 
 def test_command_resumes_a_finished_sweep_and_plots_it(compared_sweep, fmu_dir, tmp_path, capsys):
@@ -236,8 +232,8 @@ def test_command_resumes_a_finished_sweep_and_plots_it(compared_sweep, fmu_dir, 
     assert "test sweep" in summary and "4 runs" in summary
     assert all(row["run_id"] in summary for row in rows if row["status"] != sweep.ERROR)
     for argv in ([str(tmp_path / "spec.toml")], ["--plot", str(sweep_dir), str(tmp_path / "spec.toml")]):
-        with pytest.raises(ConfigurationError):
-            flexarm_sweep(argv)
+        assert flexarm_sweep(argv) == cli.EXIT_CONFIGURATION
+        assert "flexarm: error:" in capsys.readouterr().err
 
 
 def test_stability_map_of_a_two_axis_grid(compared_sweep, tmp_path):
