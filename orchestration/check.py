@@ -14,7 +14,7 @@ Checks (table columns), each ``ok``, ``FAIL``, ``skip`` (cannot run here, e.g. n
   twice in this process;
 * ``var-step``  - canHandleVariableCommunicationStepSize honoured: steps of varying size, half and
   multiples of the default step, accepted, and the outputs at a common time agree with those of
-  uniform steps (to 1e-6 relative);
+  uniform steps (to 1e-3 relative);
 * ``deps``      - the Outputs dependencies of ModelStructure hold: changing an input leaves every output
   that does not list it unchanged;
 * ``state``     - with canGetAndSetFMUstate: restoring a state, and a serialized state in a fresh
@@ -53,7 +53,9 @@ CHECKS = ("validate", "fmi", "c-host", "simulate", "lifecycle", "var-step", "dep
 SHORT_RUN_STEPS = 4
 #: Step sizes of the var-step check, in default steps; they end at 4 default steps like uniform steps.
 VARIABLE_STEPS = (0.5, 1.5, 2.0)
-VARIABLE_STEP_RTOL = 1e-6
+#: Agreement required of the var-step check, relative to each output (an FMU integrating with a
+#: tolerance differs by about that tolerance; one ignoring the step sizes by a whole step's change).
+VARIABLE_STEP_RTOL = 1e-3
 #: An archive holding this file is an fmpy container FMU, which steps with a fixed internal step.
 CONTAINER_CONFIGURATION = "resources/container.json"
 GENERATION_ATTRIBUTES = ("description", "author", "license", "version", "generationTool", "generationDateAndTime")
@@ -437,10 +439,12 @@ def check_variable_steps(subject: Subject) -> Result:
         results.append(_steps(fmu, start, sizes, inputs)[-1])
         fmu.close()
     uniform, varying = results
-    scale = max(1.0, float(np.max(np.abs(uniform)))) if uniform.size else 1.0
-    if not np.allclose(varying, uniform, rtol=VARIABLE_STEP_RTOL, atol=VARIABLE_STEP_RTOL * scale):
-        worst = float(np.max(np.abs(varying - uniform)))
-        raise CheckFailed(f"outputs after steps {VARIABLE_STEPS} x {step:g} s differ from uniform steps by {worst:.3g}")
+    floor = 1e-9 * float(np.max(np.abs(uniform))) if uniform.size else 0.0
+    if not np.allclose(varying, uniform, rtol=VARIABLE_STEP_RTOL, atol=floor):
+        worst = int(np.argmax(np.abs(varying - uniform) / np.maximum(np.abs(uniform), floor or 1.0)))
+        name = real_outputs(subject.md)[worst].name
+        raise CheckFailed(f"after steps of {', '.join(f'{k:g}' for k in VARIABLE_STEPS)} x {step:g} s, {name} = "
+                          f"{varying[worst]!r}, after uniform steps {uniform[worst]!r}")
     return Result(OK)
 
 
@@ -581,7 +585,8 @@ def _command(args) -> int:
 def add_subcommand(subparsers) -> None:
     """Register ``flexarm check`` on the CLI's subparsers; the handler is ``args.handler(args)``."""
     parser = subparsers.add_parser("check", help="check FMUs: validation, FMI rules, C host, simulation",
-                                   description=__doc__.split("\n\n")[0],
+                                   description="Conformance checks of FMUs, one table row per FMU (see the "
+                                               "orchestration.check module for what each column checks).",
                                    epilog="Exit status: 0 all checks passed (or were skipped), 1 a check failed, "
                                           "2 a file is missing.")
     parser.add_argument("fmus", nargs="*", type=Path, metavar="FMU",

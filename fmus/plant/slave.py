@@ -141,11 +141,11 @@ class FlexibleArm(FlexarmSlave):
         self.tip_x, self.tip_y = out.tip_x, out.tip_y
         self.deflection_ratio = out.deflection_ratio
 
-    # ---- FMU state: the integrator's state vector, carried step size and counters ----------------------
+    # ---- FMU state: the state vector and the integrator's control vector (carried step size, counters) --
     def internal_state(self):
         if self.integrator is None:
             return {}
-        return dict(x=self.x, h=self.integrator.h, steps=self.integrator.steps, rejected=self.integrator.rejected)
+        return dict(x=self.x, control=self.integrator.control)
 
     def restore_internal_state(self, state):
         if not state:
@@ -153,5 +153,4 @@ class FlexibleArm(FlexarmSlave):
             return
         self._make_model()
         self.x = np.array(state["x"], dtype=float)
-        self.integrator.h = float(state["h"])
-        self.integrator.steps, self.integrator.rejected = int(state["steps"]), int(state["rejected"])
+        self.integrator.control[:] = state["control"]    # in place: the C library holds its address
