@@ -75,7 +75,8 @@ processes with one thread each is started on this machine (default: one worker p
 most one per run): the FMUs are pythonfmu slaves living in the Python interpreter of the
 process that loads them, so a process gains nothing from running two co-simulations at once.
 With ``--scheduler ADDRESS`` the sweep runs on an existing cluster, whose workers should also
-have one thread each::
+have one thread each (a worker process with more threads still runs one co-simulation at a
+time)::
 
     dask scheduler                                        # on one machine
     dask worker tcp://HOST:8786 --nworkers 4 --nthreads 1 # on each machine, same Python environment
@@ -104,6 +105,7 @@ import shutil
 import socket
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from contextlib import contextmanager
@@ -444,15 +446,22 @@ def _worker_fmus(manifest: Sequence[Tuple[str, str, str]]) -> Dict[str, Path]:
     return fmus
 
 
+#: Held while a co-simulation runs in this process: on a worker with several threads the runs
+#: take turns, because pythonfmu slaves of one process share its interpreter and concurrent
+#: runs have been seen to mix up their FMU log messages.
+_ONE_RUN_PER_PROCESS = threading.Lock()
+
+
 def execute_run(task: RunTask) -> Dict[str, Any]:
     """Run one co-simulation (in a worker process) and return its metrics, or for a run that
     could not run at all ``{"status": "error", "message": why}``: a failed run is a result."""
     try:
         fmus = _worker_fmus(task.fmus)
-        if task.results_dir is not None:
-            return run_scenario(task.scenario, Path(task.results_dir), fmus=fmus)
-        with tempfile.TemporaryDirectory(prefix="flexarm-run-") as scratch:
-            return run_scenario(task.scenario, Path(scratch), fmus=fmus)
+        with _ONE_RUN_PER_PROCESS:
+            if task.results_dir is not None:
+                return run_scenario(task.scenario, Path(task.results_dir), fmus=fmus)
+            with tempfile.TemporaryDirectory(prefix="flexarm-run-") as scratch:
+                return run_scenario(task.scenario, Path(scratch), fmus=fmus)
     except ConfigurationError as e:
         return {"status": ERROR, "message": str(e)}
     except Exception as e:  # anything else an FMU or the master raises: recorded in its row
@@ -627,8 +636,8 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None) 
             raise ConfigurationError(f"cannot connect to the Dask scheduler at {scheduler}: {e}") from None
         threads = client.nthreads()
         if any(n > 1 for n in threads.values()):
-            print(f"flexarm: warning: some workers of {scheduler} have several threads; co-simulations in one "
-                  "process share its interpreter, start workers with --nthreads 1", file=sys.stderr)
+            print(f"flexarm: warning: some workers of {scheduler} have several threads, but a process runs one "
+                  "co-simulation at a time; start workers with --nthreads 1", file=sys.stderr)
         with client:
             yield client
         return
