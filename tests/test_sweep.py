@@ -3,12 +3,15 @@ one, resume, failed runs as rows, the command line and the plots."""
 import csv
 import io
 import shutil
+from pathlib import Path
 
 import pytest
 
 from orchestration import cli, sweep
 from orchestration.runner import run_scenario
-from orchestration.system import ConfigurationError
+from orchestration.system import ConfigurationError, plan_system
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "sweeps"
 
 STOP_TIME = 0.01
 COMPARED_SPEC = f"""
@@ -102,6 +105,15 @@ def test_run_id_depends_on_values_not_on_their_spelling():
 def test_spec_errors(text, message):
     with pytest.raises(ConfigurationError, match=message):
         sweep.expand(sweep.parse_spec(text))
+
+
+@pytest.mark.parametrize("name, runs", [("stability_map", 18), ("payload", 10)])
+def test_example_specs_name_variables_and_values_the_fmus_accept(name, runs, fmu_dir):
+    spec = sweep.load_spec(EXAMPLES / f"{name}.toml")
+    expanded = sweep.expand(spec)
+    assert len(expanded) == runs
+    for run in expanded:
+        plan_system(run.scenario.system(fmu_dir))
 
 
 def test_progress_counts_done_failed_and_remaining():
