@@ -203,6 +203,14 @@ def test_resume_skips_done_runs_and_reruns_lost_ones(client, fmu_dir, tmp_path):
         sweep.run_sweep(other, tmp_path, fmus=fmu_dir, client=client, resume=True)
 
 
+def test_keep_results_keeps_each_runs_files(client, fmu_dir, tmp_path):
+    spec = sweep.parse_spec("keep_results = true\n" + spec_text("alpha = [1.0]"))
+    sweep.run_sweep(spec, tmp_path, fmus=fmu_dir, client=client)
+    (run,) = sweep.expand(spec)
+    kept = tmp_path / sweep.RUNS_DIR / run.run_id
+    assert (kept / "results.csv").is_file() and (kept / "metrics.json").is_file()
+
+
 def test_a_worker_that_cannot_read_an_fmu_records_an_error(fmu_dir, tmp_path):
     copied = {model: shutil.copy(path, tmp_path / path.name) for model, path in fmu_dir.items()}
     manifest = sweep.fmu_manifest(copied)
