@@ -101,7 +101,6 @@ import json
 import logging
 import math
 import os
-import shutil
 import socket
 import sys
 import tempfile
@@ -115,11 +114,12 @@ from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, TextI
 
 import numpy as np
 
+from .cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from .master import COMPLETED, DIVERGED, INTERRUPTED
 from .metrics import LoopMetrics
 from .progress import ProgressBar
 from .recorder import column_name
-from .runner import METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario
+from .runner import find_fmus, run_scenario
 from .scenarios import LINKS, Scenario, make_scenario
 from .system import ConfigurationError, VariableRef
 
@@ -783,12 +783,10 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 def command(args) -> int:
     """``flexarm sweep``: exit 0 when every run completed or diverged, 1 when some run failed
     (its row says why), 2 when the sweep cannot start, 130 on Ctrl-C (rows so far are kept)."""
-    from .cli import EXIT_CONFIGURATION, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK  # cli imports this module
-
     if args.plot is not None:
         if args.spec is not None or args.out is not None:
             raise ConfigurationError("--plot DIR takes no SPEC and no --out")
-        from .sweep_plot import plot_sweep
+        from .sweep_plot import plot_sweep  # matplotlib is imported only to plot
         for path in plot_sweep(args.plot):
             print(f"wrote {path}")
         return EXIT_OK
