@@ -48,6 +48,7 @@ class PlotAxis:
     label: str          # as written in the spec
     column: str         # table column giving the coordinate (the axis's first name)
     numeric: bool
+    coordinate: str     # what a plot axis shows: the first name, and the names set with it
 
 
 def _number(text: str) -> Optional[float]:
@@ -73,7 +74,8 @@ def _axes(spec: SweepSpec, rows: Sequence[Dict[str, str]]) -> List[PlotAxis]:
         first = axis.names[0]
         column = first if first in RUN_OPTIONS else variable_column(first)
         values = [row.get(column, "") for row in rows if row.get(column, "") != ""]
-        axes.append(PlotAxis(axis.label, column, all(_number(v) is not None for v in values)))
+        coordinate = first + (f" (with {', '.join(axis.names[1:])})" if len(axis.names) > 1 else "")
+        axes.append(PlotAxis(axis.label, column, all(_number(v) is not None for v in values), coordinate))
     return axes
 
 
@@ -114,9 +116,9 @@ def _metrics_vs(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric
             panel.set_ylabel(ylabel)
             panel.grid(True, which="both", alpha=0.3)
     for panel in panels[-1]:
-        panel.set_xlabel(axis.label)
+        panel.set_xlabel(axis.coordinate)
     panels[0][0].legend(fontsize="small")
-    fig.suptitle(f"Tip errors against {axis.label}")
+    fig.suptitle(f"Tip errors against {axis.coordinate}")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -174,8 +176,8 @@ def _stability_map(maps: List[Tuple[str, PlotAxis, PlotAxis, List[Dict[str, str]
         panel.set_ylim(-0.5, len(ys) - 0.5)
         panel.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
         panel.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
-        panel.set_xlabel(x_axis.label)
-        panel.set_ylabel(y_axis.label)
+        panel.set_xlabel(x_axis.coordinate)
+        panel.set_ylabel(y_axis.coordinate)
         panel.set_title(name)
     if norm is not None:
         mappable = plt.cm.ScalarMappable(norm=norm, cmap=colormap)
