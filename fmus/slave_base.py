@@ -552,7 +552,7 @@ class FlexarmSlave(Fmi2Slave):
             guid="{%s}" % uuid.uuid5(uuid.NAMESPACE_URL, digest_source),
             description=self.description, author=AUTHOR, license=LICENSE, version=PACKAGE_VERSION,
             generationTool=f"flexarm-cosim {PACKAGE_VERSION} (pythonfmu {PYTHONFMU_VERSION})",
-            generationDateAndTime=_generation_time(), variableNamingConvention="structured"))
+            generationDateAndTime=generation_time(), variableNamingConvention="structured"))
         SubElement(root, "CoSimulation", dict(
             modelIdentifier=model_name, needsExecutionTool="true",
             canHandleVariableCommunicationStepSize="true", canInterpolateInputs="false",
@@ -646,7 +646,7 @@ def _decode_state_value(item: Dict[str, Any]) -> Any:
     return item
 
 
-def _generation_time() -> str:
+def generation_time() -> str:
     """UTC build time; SOURCE_DATE_EPOCH, when set, makes it reproducible."""
     epoch = os.environ.get("SOURCE_DATE_EPOCH")
     moment = (datetime.datetime.fromtimestamp(int(epoch), datetime.timezone.utc) if epoch

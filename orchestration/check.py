@@ -8,8 +8,8 @@ Checks (table columns), each ``ok``, ``FAIL``, ``skip`` (cannot run here, e.g. n
   (see there);
 * ``c-host``    - the FMU run by a C host without Python (``orchestration/fmi_host.c``): instantiate,
   initialize, steps, fmi2Reset, the same steps again, which must repeat the first run;
-* ``simulate``  - ``fmpy simulate`` of its DefaultExperiment (or up to ``--stop-time``): finite outputs
-  up to the stop time;
+* ``simulate``  - ``fmpy simulate`` of its DefaultExperiment (or up to ``--stop-time``, rounded to a
+  whole number of DefaultExperiment steps): finite outputs up to the stop time;
 * ``lifecycle`` - instantiate, initialize, step, reset, initialize, step (same outputs), terminate, free,
   twice in this process;
 * ``var-step``  - canHandleVariableCommunicationStepSize honoured: steps of varying size, half and
@@ -20,11 +20,17 @@ Checks (table columns), each ``ok``, ``FAIL``, ``skip`` (cannot run here, e.g. n
 * ``state``     - with canGetAndSetFMUstate: restoring a state, and a serialized state in a fresh
   instance, repeat the run bit for bit.
 
+An SSP package (``.ssp``, `orchestration.ssp`) gets two checks, the others read ``n/a``: ``validate``
+(the SSD against the SSP 1.0 schema, and planned as a system of the orchestrator) and ``simulate``
+(``fmpy.ssp.simulation.simulate_ssp`` of its DefaultExperiment or up to ``--stop-time``).
+``flexarm check --all`` adds the closed-loop FMU and the SSP package of every case and controller
+(default alpha), written into ``build/closed_loop``; their DefaultExperiment is the paper's 20 s,
+so give ``--stop-time`` for a quick check.
+
 The checks run the FMUs in this process (fmpy) and in child processes (the C host).
 """
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import subprocess
@@ -43,9 +49,15 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.logging import addLoggerProxy
 from fmpy.model_description import ModelDescription
+from fmpy.ssp.ssd import read_ssd
 from fmpy.validation import validate_fmu
 
-from .build import compile_c_host
+from .build import compile_c_host, ensure_fmus
+from .container import write_container_fmu
+from .runner import DEFAULT_FMU_DIR
+from .scenarios import CASES, CONTROLLER_MODELS, make_scenario
+from .ssp import read_ssp_system, simulate_with_fmpy, write_ssp
+from .system import plan_system
 
 OK, FAIL, SKIP, NA = "ok", "FAIL", "skip", "n/a"
 CHECKS = ("validate", "fmi", "c-host", "simulate", "lifecycle", "var-step", "deps", "state")
@@ -58,6 +70,8 @@ VARIABLE_STEPS = (0.5, 1.5, 2.0)
 VARIABLE_STEP_RTOL = 1e-3
 #: An archive holding this file is an fmpy container FMU, which steps with a fixed internal step.
 CONTAINER_CONFIGURATION = "resources/container.json"
+#: Where ``flexarm check --all`` writes the closed-loop FMUs and SSP packages.
+CLOSED_LOOP_DIR = Path("build") / "closed_loop"
 GENERATION_ATTRIBUTES = ("description", "author", "license", "version", "generationTool", "generationDateAndTime")
 
 #: Legal causality/variability pairs and their legal ``initial`` values, the first being the default
@@ -391,8 +405,10 @@ def check_c_host(subject: Subject) -> Result:
 
 
 def check_simulate(subject: Subject) -> Result:
-    start, _ = _experiment(subject.md)
-    stop = subject.stop_time if subject.stop_time is not None else float(subject.md.defaultExperiment.stopTime)
+    start, step = _experiment(subject.md)
+    stop = float(subject.md.defaultExperiment.stopTime)
+    if subject.stop_time is not None:
+        stop = start + step * max(1, round((subject.stop_time - start) / step))
     messages: List[str] = []
 
     def record(env, instance, status, category, message):
@@ -512,6 +528,27 @@ CHECK_FUNCTIONS: Dict[str, Callable[[Subject], Result]] = {
 }
 
 
+def check_ssp_validate(subject: Subject) -> Result:
+    try:
+        read_ssd(str(subject.path))
+    except Exception as error:
+        raise CheckFailed(str(error).replace("\n", " "))
+    plan_system(read_ssp_system(subject.path, subject.work_dir / "ssp").spec)
+    return Result(OK)
+
+
+def check_ssp_simulate(subject: Subject) -> Result:
+    result = simulate_with_fmpy(subject.path, stop_time=subject.stop_time)
+    values = np.array([result[name] for name in result.dtype.names], dtype=float)
+    if not np.all(np.isfinite(values)):
+        raise CheckFailed("non-finite connector values")
+    return Result(OK, f"to {result['time'][-1]:g} s (fmpy labels a row with the time before its step)")
+
+
+SSP_CHECK_FUNCTIONS: Dict[str, Callable[[Subject], Result]] = {
+    "validate": check_ssp_validate, "simulate": check_ssp_simulate}
+
+
 def _run_one(function: Callable[[Subject], Result], subject: Subject) -> Result:
     try:
         return function(subject)
@@ -530,17 +567,19 @@ def check_fmus(paths: Sequence[Path], stop_time: Optional[float] = None,
         work_dir = Path(work)
         c_host = compile_c_host(work_dir) if "c-host" in checks else None
         for number, path in enumerate(map(Path, paths)):
-            row: Dict[str, Result] = {}
-            try:   # unvalidated: validation is a check of its own, and the other checks need not wait for it
-                md = read_model_description(str(path), validate=False)
-            except Exception as error:
-                results[path] = {name: Result(FAIL, f"cannot read the FMU: {error}") for name in checks}
-                continue
+            functions = CHECK_FUNCTIONS
+            if path.suffix.lower() == ".ssp":
+                md, functions = None, SSP_CHECK_FUNCTIONS
+            else:
+                try:   # unvalidated: validation is a check of its own, and the others need not wait for it
+                    md = read_model_description(str(path), validate=False)
+                except Exception as error:
+                    results[path] = {name: Result(FAIL, f"cannot read the FMU: {error}") for name in checks}
+                    continue
             subject = Subject(path, md, work_dir / f"{number}", c_host, stop_time)
             subject.work_dir.mkdir()
-            for name in checks:
-                row[name] = _run_one(CHECK_FUNCTIONS[name], subject)
-            results[path] = row
+            results[path] = {name: _run_one(functions[name], subject) if name in functions else Result(NA)
+                             for name in checks}
     return results
 
 
@@ -563,12 +602,23 @@ def passed(results: Dict[Path, Dict[str, Result]]) -> bool:
 
 
 # ---------------------------------------------------------------------------------- command line
+def closed_loop_products(fmus: Dict[str, Path], out_dir: Path = CLOSED_LOOP_DIR) -> List[Path]:
+    """Write the closed-loop FMU and the SSP package of every case and controller (default alpha)
+    into `out_dir`; their paths."""
+    products = []
+    for case in sorted(CASES):
+        for controller in sorted(CONTROLLER_MODELS):
+            scenario = make_scenario(case, controller)
+            products.append(write_container_fmu(scenario, fmus, out_dir / f"ClosedLoop_{scenario.name}.fmu"))
+            products.append(write_ssp(scenario, fmus, out_dir / f"{scenario.name}.ssp"))
+    return products
+
+
 def default_fmus(all_products: bool) -> List[Path]:
     """The project's FMUs (built if missing or stale); with `all_products` also the closed-loop
-    FMUs and SSP archives."""
-    from .build import ensure_fmus
-    from .runner import DEFAULT_FMU_DIR
-    return list(ensure_fmus(DEFAULT_FMU_DIR).values())
+    FMUs and SSP packages (`closed_loop_products`)."""
+    fmus = ensure_fmus(DEFAULT_FMU_DIR)
+    return list(fmus.values()) + (closed_loop_products(fmus) if all_products else [])
 
 
 def _command(args) -> int:
@@ -589,10 +639,11 @@ def add_subcommand(subparsers) -> None:
                                                "orchestration.check module for what each column checks).",
                                    epilog="Exit status: 0 all checks passed (or were skipped), 1 a check failed, "
                                           "2 a file is missing.")
-    parser.add_argument("fmus", nargs="*", type=Path, metavar="FMU",
-                        help="FMU files (default: the project's FMUs, built if needed)")
+    parser.add_argument("fmus", nargs="*", type=Path, metavar="FILE",
+                        help="FMU or SSP files (default: the project's FMUs, built if needed)")
     parser.add_argument("--all", action="store_true",
-                        help="also build and check the closed-loop FMU and SSP of every paper case")
+                        help=f"also write the closed-loop FMU and SSP package of every case and controller into "
+                             f"{CLOSED_LOOP_DIR} and check them")
     parser.add_argument("--stop-time", type=float,
                         help="simulate only up to this time, s (default: each FMU's DefaultExperiment)")
     parser.set_defaults(handler=_command)

@@ -40,7 +40,6 @@ calls it the way it needs to be called. Its limits:
 """
 from __future__ import annotations
 
-import argparse
 import math
 import zipfile
 from dataclasses import dataclass, field
@@ -50,7 +49,7 @@ from xml.etree.ElementTree import Element, SubElement, fromstring, register_name
 
 from fmpy.model_description import ModelVariable
 from fmpy.ssp.simulation import simulate_ssp
-from fmpy.ssp.ssd import Component, Parameter, ParameterSet, System, read_ssd
+from fmpy.ssp.ssd import Component, Parameter, ParameterSet, read_ssd
 
 from fmus.slave_base import AUTHOR, LICENSE, PACKAGE_VERSION, base_unit_exponents
 from .build import write_zip_entry

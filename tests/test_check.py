@@ -5,8 +5,8 @@ import zipfile
 
 import pytest
 
-from orchestration.check import (CHECKS, FAIL, NA, OK, SKIP, add_subcommand, check_fmus, format_report,
-                                 model_description_problems, passed)
+from orchestration.check import (CHECKS, FAIL, NA, OK, SKIP, add_subcommand, check_fmus, closed_loop_products,
+                                 format_report, model_description_problems, passed)
 
 
 def _xml(fmu) -> bytes:
@@ -122,6 +122,17 @@ def test_undeclared_feedthrough_and_bad_structure_fail_the_check(fmu_dir, tmp_pa
     assert results[no_unit]["fmi"].status == FAIL and "y_d[1]: a Real variable without unit" in \
         results[no_unit]["fmi"].detail
     assert "Hidden.fmu deps: FAIL: undeclared direct dependencies" in format_report(results)
+
+
+def test_closed_loop_products_and_an_ssp_check(fmu_dir, tmp_path):
+    products = closed_loop_products(fmu_dir, tmp_path)
+    assert sorted(p.name for p in products) == sorted(
+        [f"ClosedLoop_case{c}_{k}_alpha1.fmu" for c in (1, 2) for k in ("lewis", "proposed")]
+        + [f"case{c}_{k}_alpha1.ssp" for c in (1, 2) for k in ("lewis", "proposed")])
+    ssp = tmp_path / "case1_proposed_alpha1.ssp"
+    row = check_fmus([ssp], stop_time=0.002)[ssp]
+    assert row["validate"].status == row["simulate"].status == OK, row
+    assert {row[name].status for name in CHECKS if name not in ("validate", "simulate")} == {NA}
 
 
 def test_command_exit_status(fmu_dir, tmp_path, capsys):
