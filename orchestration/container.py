@@ -12,11 +12,12 @@ runs the scenario. The FMU exposes
   (named ``instance.variable`` if its name is taken);
 * ``time`` (independent, value reference 0).
 
-Inside, the container steps all three FMUs with a fixed step, the scenario's communication
-step rounded down to a power of two (see below), and then copies the connections, ordered
-so that the controller's torque is read after its inputs are set: this is the orchestrator's
-``jacobi`` master (`orchestration.master`) with that step. The DefaultExperiment's stepSize (the
-communication step of ``fmpy simulate``) is a whole number of fixed steps.
+Inside, the container steps all three FMUs from t with a fixed step, the scenario's communication
+step rounded down to a power of two (see below), and then copies the connections, ordered so that
+the controller's torque is read after its inputs are set (a Jacobi iteration: every FMU steps with
+the inputs of t, and the torque at t + h follows from the plant and trajectory outputs at t + h).
+The DefaultExperiment's stepSize (the communication step of ``fmpy simulate``) is a whole number
+of fixed steps.
 
 fmpy 0.3.32's container and FMI 2.0 FMUs, and what is done here about it:
 
