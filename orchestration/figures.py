@@ -7,8 +7,8 @@
   controller (11), (b) with the proposed controller.
 
 The time axis always covers the scenario's stop time. A run that diverged is drawn up to its last
-point with a vertical line at the divergence; the time the small-deflection bound was passed
-(``t_invalid``) has a line too.
+point with a vertical line at the divergence, and in an inset over its own time range when it
+ended early; the time the small-deflection bound was passed (``t_invalid``) has a line too.
 """
 from __future__ import annotations
 
@@ -31,6 +31,11 @@ STYLE = {"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10, "legend.fo
 CONTROLLER_TITLES = {"lewis": "extended Lewis NN controller (11)", "proposed": "proposed NN controller (8)"}
 LINK_COLOURS = ("tab:blue", "tab:orange")
 MODE_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:brown")
+#: A run that ends before this fraction of its stop time is also drawn in an inset over its own time range
+#: (ZOOM_MARGIN times it), placed at ZOOM_BOX (x, y, width, height in axes fractions, left of the legend).
+ZOOM_FRACTION = 0.1
+ZOOM_MARGIN = 1.1
+ZOOM_BOX = (0.12, 0.16, 0.5, 0.48)
 
 
 @dataclass(frozen=True)
@@ -88,16 +93,29 @@ def _markers(entry: Mapping[str, object]) -> List[Tuple[float, str, dict]]:
 
 
 def _decorate(ax, entry: Mapping[str, object], legend: bool) -> None:
-    """Time range up to the stop time, event lines, legend (with the event lines if `legend`)."""
-    ax.set_xlim(0.0, float(entry["stop_time"]))
+    """Time range up to the stop time, event lines, legend (with the event lines if `legend`); a
+    run that ended within the first ZOOM_FRACTION of the stop time gets an inset of its time range."""
+    stop, t_end = float(entry["stop_time"]), float(entry["t_end"])
+    ax.set_xlim(0.0, stop)
+    zoom = 0.0 < t_end < ZOOM_FRACTION * stop
+    if zoom:
+        inset = ax.inset_axes(ZOOM_BOX)
+        for line in ax.get_lines():
+            inset.plot(line.get_xdata(), line.get_ydata(), color=line.get_color(), linestyle=line.get_linestyle(),
+                       linewidth=line.get_linewidth())
+        inset.set_xlim(0.0, ZOOM_MARGIN * t_end)
+        inset.set_title(f"zoom on t = 0 .. {ZOOM_MARGIN * t_end:.2g} s", fontsize=8)
+        inset.tick_params(labelsize=7)
     for t, label, style in _markers(entry):
         ax.axvline(t, label=label if legend else None, **style)
-    ax.legend(loc="best", framealpha=0.85)
+        if zoom:
+            inset.axvline(t, **style)
+    ax.legend(loc="upper right" if zoom else "best", framealpha=0.85)
 
 
-def _unavailable(ax, entry: Optional[Mapping[str, object]], what: str) -> None:
-    status = "not in this run" if entry is None else _status_note(entry)
-    ax.text(0.5, 0.5, f"{what}: no results ({status})", transform=ax.transAxes, ha="center", va="center",
+def _unavailable(ax, entry: Optional[Mapping[str, object]]) -> None:
+    status = "the run is not part of this batch" if entry is None else _status_note(entry)
+    ax.text(0.5, 0.5, f"no results: {status}", transform=ax.transAxes, ha="center", va="center",
             color="0.4")
     if entry is not None:
         ax.set_xlim(0.0, float(entry["stop_time"]))
@@ -128,7 +146,7 @@ def draw_run(entry: Optional[Mapping[str, object]], out_dir: Path, title: str) -
         what = f"({letter}) {'Tip position' if kind == 'tip' else 'Flexible modes'} of link {link}"
         ax.set_title(what)
         if results is None:
-            _unavailable(ax, entry, what)
+            _unavailable(ax, entry)
             continue
         t = results.time
         if kind == "tip":
@@ -151,16 +169,17 @@ def draw_run(entry: Optional[Mapping[str, object]], out_dir: Path, title: str) -
     return fig
 
 
-def draw_errors(entries: Sequence[Optional[Mapping[str, object]]], out_dir: Path, title: str) -> plt.Figure:
+def draw_errors(entries: Sequence[Optional[Mapping[str, object]]], controllers: Sequence[str], out_dir: Path,
+                title: str) -> plt.Figure:
     """Figs. 4 and 7: tip tracking errors y_d - y_tip of both links, one panel per controller."""
     fig, axes = plt.subplots(len(entries), 1, figsize=(11, 6.0), sharex=True, squeeze=False)
     fig.suptitle(title)
-    for letter, entry, ax in zip("ab", entries, axes[:, 0]):
-        what = f"({letter}) Tracking error with the {CONTROLLER_TITLES[entry['controller']] if entry else 'controller'}"
+    for letter, entry, controller, ax in zip("ab", entries, controllers, axes[:, 0]):
+        what = f"({letter}) Tracking error with the {CONTROLLER_TITLES[controller]}"
         ax.set_title(what + (f" - {_status_note(entry)}" if entry else ""))
         results = _load(entry, out_dir)
         if results is None:
-            _unavailable(ax, entry, what)
+            _unavailable(ax, entry)
             continue
         for link in range(1, LINKS + 1):
             error = results[f"trajectory.y_d[{link}]"] - results[f"plant.y_tip[{link}]"]
@@ -189,7 +208,10 @@ def draw_all(entries: Sequence[Mapping[str, object]], out_dir: Path) -> List[Pat
         for spec in FIGURES:
             runs = [by_name.get(name) for name in spec.names]
             title = _figure_title(spec)
-            fig = draw_errors(runs, out_dir, title) if spec.kind == "errors" else draw_run(runs[0], out_dir, title)
+            if spec.kind == "errors":
+                fig = draw_errors(runs, [controller for _, controller, _ in spec.runs], out_dir, title)
+            else:
+                fig = draw_run(runs[0], out_dir, title)
             path = Path(out_dir) / f"{spec.stem}.png"
             fig.savefig(path, dpi=DPI)
             plt.close(fig)
