@@ -19,6 +19,7 @@ from .master import FAILED, INTERRUPTED, MASTERS
 from .runner import METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario
 from .scenarios import (CASES, CONTROLLER_MODELS, DEFAULT_MASTER, DEFAULT_OUTPUT_INTERVAL, DEFAULT_STEP,
                         DEFAULT_STOP_TIME, ENGINES, make_scenario)
+from .step_control import DEFAULT_RTOL
 from .system import ConfigurationError
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIGURATION, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -73,6 +74,10 @@ def _parser(command: Optional[str] = None) -> argparse.ArgumentParser:
     run.add_argument("--output-interval", type=float,
                      help=f"time between written rows, a whole number of steps (default {DEFAULT_OUTPUT_INTERVAL:g} "
                           f"s when it is one, else every step)")
+    run.add_argument("--step-control", nargs="?", type=float, const=DEFAULT_RTOL, metavar="RTOL",
+                     help=f"vary the communication step, --step the largest: halve it when an FMU discards a "
+                          f"step or a step-doubling comparison of the plant's outputs exceeds RTOL (default "
+                          f"{DEFAULT_RTOL:g}), double it again when safe")
     run.add_argument("--master", choices=MASTERS, default=DEFAULT_MASTER, help=f"(default {DEFAULT_MASTER})")
     run.add_argument("--engine", choices=ENGINES, default="cosim", help="(default cosim)")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
@@ -107,7 +112,8 @@ def _overrides(items: List[str]):
 def _run(args) -> int:
     scenario = make_scenario(args.case, args.controller, args.alpha, stop_time=args.stop_time, step=args.step,
                              output_interval=args.output_interval, master=args.master, engine=args.engine,
-                             overrides=_overrides(args.overrides), record=tuple(args.record))
+                             overrides=_overrides(args.overrides), record=tuple(args.record),
+                             step_tolerance=args.step_control)
     fmus = find_fmus(args.fmus)
     metrics = run_scenario(scenario, args.out, fmus=fmus, quiet=args.quiet)
     for warning in metrics["warnings"][:MAX_WARNINGS_SHOWN]:

@@ -131,6 +131,21 @@ class FmuUnit:
         self.last_status = max(self.last_status, status)
         return FmuCallError(self, function, status, time)
 
+    def can_roll_back(self) -> bool:
+        """Whether the FMU declares fmi2GetFMUstate / fmi2SetFMUstate."""
+        return bool(self.description.coSimulation.canGetAndSetFMUstate)
+
+    def save_state(self, time: float):
+        """fmi2GetFMUstate: a handle to a copy of the instance's state, freed by `free_state`."""
+        return self.call("fmi2GetFMUstate", self.fmu.getFMUstate, time=time)
+
+    def restore_state(self, state, time: float) -> None:
+        """fmi2SetFMUstate: the instance goes back to the state saved in `state`."""
+        self.call("fmi2SetFMUstate", self.fmu.setFMUstate, state, time=time)
+
+    def free_state(self, state) -> None:
+        self.call("fmi2FreeFMUstate", self.fmu.freeFMUstate, state)
+
     def io_functions(self):
         """The instance handle and fmpy's fmi2SetReal, fmi2GetReal and fmi2DoStep, for the step loop."""
         fmu = self.fmu

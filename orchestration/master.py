@@ -1,4 +1,4 @@
-"""Master algorithms and the fixed-step co-simulation loop.
+"""Master algorithms and the fixed-step co-simulation loop (`step_control` varies the step).
 
 Every instance advances from t_k to t_{k+1} = t_0 + (k+1) h (computed from k, so no drift).
 At each communication point the instances are visited in the order of `system.SystemPlan.order`
@@ -36,12 +36,12 @@ import signal
 import threading
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Dict, Iterator, List, Optional, Protocol, Sequence, Tuple
+from typing import Callable, Dict, Iterator, List, Optional, Protocol, Sequence, Tuple
 
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import fmi2Discard, fmi2True
+from fmpy.fmi2 import fmi2Discard, fmi2False, fmi2True
 
-from .fmu_unit import FmuCallError, FmuUnit
+from .fmu_unit import FmuCallError, FmuUnit, status_name
 from .system import ConfigurationError, SystemPlan
 
 MASTERS = ("jacobi", "gauss-seidel")
@@ -69,6 +69,7 @@ class Outcome:
     macro_steps: int = 0           # steps completed
     constants: Dict[str, float] = field(default_factory=dict)
     warnings: List[str] = field(default_factory=list)
+    step_control: Optional[Dict[str, object]] = None   # statistics of a step-controlled run
 
 
 class StopRequest:
@@ -134,9 +135,10 @@ class Port:
     ``set_real(component, in_vr, n_in, in_buf)`` after ``in_buf[i] = row[j] for i, j in feeds``
     (`row` is the system's output row), ``do_step(component, t, h, fmi2True)`` and
     ``get_real(component, out_vr, n_out, out_view)``, `out_view` being the instance's slice of `row`.
+    rolls_back: the master may set an earlier FMU state, so doStep is told not to discard them.
     """
 
-    def __init__(self, unit: FmuUnit, plan_unit, row):
+    def __init__(self, unit: FmuUnit, plan_unit, row, rolls_back: bool = False):
         self.component, self.set_real, self.get_real, self.do_step = unit.io_functions()
         self.unit, self.row = unit, row
         self.n_in, self.n_out = n_in, n_out = len(plan_unit.inputs), len(plan_unit.outputs)
@@ -156,8 +158,10 @@ class Port:
         def fetch():
             get_real(comp, out_vr, n_out, out_view)
 
+        no_earlier_state = fmi2False if rolls_back else fmi2True   # noSetFMUStatePriorToCurrentPoint
+
         def step(t, h):
-            do_step(comp, t, h, fmi2True)
+            do_step(comp, t, h, no_earlier_state)
 
         nothing = lambda: None  # noqa: E731 - an instance without inputs or outputs skips the call
         self.push = push if n_in else nothing
@@ -165,28 +169,104 @@ class Port:
         self.step = step
 
 
+class StepFault(Exception):
+    """An FMI call of `port` raised `error` (a status above fmi2Warning) during a macro step."""
+
+    def __init__(self, port: Port, error: FMICallException):
+        super().__init__(str(error))
+        self.port, self.error = port, error
+
+
+def macro_step(ports: Sequence[Port], gauss_seidel: bool) -> Callable[[float, float], None]:
+    """The function advancing every instance from t to t + h and resolving t + h in the output row
+    (see the module docstring); an FMI call above fmi2Warning raises `StepFault`."""
+    def gauss_seidel_step(t: float, h: float) -> None:
+        for port in ports:
+            try:
+                port.push()
+                port.step(t, h)
+                port.fetch()
+            except FMICallException as e:
+                raise StepFault(port, e) from None
+
+    def jacobi_step(t: float, h: float) -> None:
+        for port in ports:
+            try:
+                port.step(t, h)
+            except FMICallException as e:
+                raise StepFault(port, e) from None
+        resolve(ports)
+
+    return gauss_seidel_step if gauss_seidel else jacobi_step
+
+
+def resolve(ports: Sequence[Port]) -> None:
+    """Set the inputs and get the outputs of every instance, in order (a communication point)."""
+    for port in ports:
+        try:
+            port.push()
+            port.fetch()
+        except FMICallException as e:
+            raise StepFault(port, e) from None
+
+
+def step_failure(fault: StepFault, row, columns: Sequence[str], t: float, t_next: float,
+                 gauss_seidel: bool) -> Tuple[str, str]:
+    """(status, message) of a run ended by `fault` in the step from t to t_next.
+
+    A non-finite output that reached an instance's inputs is refused there with fmi2Error; the
+    run diverged at the output, not failed at the instance that refused it.
+    """
+    function, status, unit = fault.error.function, fault.error.status, fault.port.unit
+    if not math.isfinite(sum(row)):
+        return DIVERGED, (f"{non_finite_message(row, columns, t_next)} ({unit.name} refused it: "
+                          f"fmi2{status_name(status).capitalize()} from {function})")
+    at_start = function == "fmi2DoStep" or (gauss_seidel and function == "fmi2SetReal")
+    error = unit.fault(function, status, time_label(t if at_start else t_next))
+    return (DIVERGED if status == fmi2Discard else FAILED), str(error)
+
+
+class StepLoop(Protocol):
+    """A way of stepping the system other than the fixed-step loop (`step_control.StepControl`)."""
+
+    rolls_back: bool    # whether it calls fmi2SetFMUstate to go back to an earlier time
+
+    def check(self, plan: SystemPlan) -> None:
+        """Raise ConfigurationError if the loop cannot run `plan`."""
+
+    def run(self, ports: List[Port], row, columns: Sequence[str], t0: float, h: float, n_steps: int,
+            every: int, gauss_seidel: bool, sink: RowSink, progress, stop: StopRequest) -> Outcome:
+        """Like the fixed-step loop: the same grid, `h` being the nominal step."""
+
+
 def simulate(plan: SystemPlan, *, master: str, stop_time: float, step: float,
-             output_interval: Optional[float], sink: RowSink, progress, stop: StopRequest) -> Outcome:
+             output_interval: Optional[float], sink: RowSink, progress, stop: StopRequest,
+             loop: Optional[StepLoop] = None) -> Outcome:
     """Instantiate, initialize and step the system of `plan`, writing rows to `sink`.
 
+    loop: None for the fixed-step loop of this module.
     Raises ConfigurationError for anything that goes wrong before the first step (loading,
     start values the FMUs reject, initialization); everything later is reported in the Outcome.
     """
     if master not in MASTERS:
         raise ConfigurationError(f"unknown master algorithm '{master}' (choose from {', '.join(MASTERS)})")
     n_steps, every = communication_grid(plan.start_time, stop_time, step, output_interval)
+    if loop is not None:
+        loop.check(plan)
+    run = _run if loop is None else loop.run
     units = [FmuUnit(u.name, u.path, u.description) for u in plan.units]
     try:
         constants = set_up(plan, units, stop_time)
         sink.begin(plan.columns, constants)
         row = (ctypes.c_double * len(plan.columns))()
-        ports = [Port(units[i], plan.units[i], row) for i in plan.order]
-        outcome = _run(ports, row, plan.columns, plan.start_time, step, n_steps, every,
-                       master == "gauss-seidel", sink, progress, stop)
+        rolls_back = loop is not None and loop.rolls_back
+        ports = [Port(units[i], plan.units[i], row, rolls_back) for i in plan.order]
+        outcome = run(ports, row, plan.columns, plan.start_time, step, n_steps, every,
+                      master == "gauss-seidel", sink, progress, stop)
         outcome.constants = constants
     finally:
         problems = [p for unit in units for p in unit.close()]
-    outcome.warnings = [w for unit in units for w in unit.warnings()] + problems
+    outcome.warnings = [w for unit in units for w in unit.warnings()] + outcome.warnings + problems
     return outcome
 
 
@@ -214,11 +294,14 @@ def set_up(plan: SystemPlan, units: List[FmuUnit], stop_time: float) -> Dict[str
 
 def _run(ports: List[Port], row, columns: Sequence[str], t0: float, h: float, n_steps: int,
          every: int, gauss_seidel: bool, sink: RowSink, progress, stop: StopRequest) -> Outcome:
+    """The fixed-step loop."""
     nbytes = ctypes.sizeof(row)
     prev = (ctypes.c_double * len(row))()
     isfinite, memmove = math.isfinite, ctypes.memmove
     write = sink.row
-    port, when, k, written = ports[0], t0, 0, 0
+    advance = macro_step(ports, gauss_seidel)
+    t = t_next = t0
+    k = written = 0
 
     def ended(status: str, message: str) -> Outcome:
         """End during step k: t_k is the last consistent point; write its row (kept in `prev`) if needed."""
@@ -227,31 +310,17 @@ def _run(ports: List[Port], row, columns: Sequence[str], t0: float, h: float, n_
         return Outcome(status, time_label(t0 + k * h), message, k)
 
     try:
-        for port in ports:
-            port.push()
-            port.fetch()
+        resolve(ports)
         if not isfinite(sum(row)):
-            return Outcome(DIVERGED, time_label(t0), _non_finite(row, columns, t0), 0)
+            return Outcome(DIVERGED, time_label(t0), non_finite_message(row, columns, t0), 0)
         write(time_label(t0), row)
         for k in range(n_steps):
             t = t0 + k * h
             t_next = t0 + (k + 1) * h
             memmove(prev, row, nbytes)
-            when = t
-            if gauss_seidel:
-                for port in ports:
-                    port.push()
-                    port.step(t, h)
-                    port.fetch()
-            else:
-                for port in ports:
-                    port.step(t, h)
-                when = t_next
-                for port in ports:
-                    port.push()
-                    port.fetch()
+            advance(t, h)
             if not isfinite(sum(row)):
-                return ended(DIVERGED, _non_finite(row, columns, t_next))
+                return ended(DIVERGED, non_finite_message(row, columns, t_next))
             if (k + 1) % every == 0 or k + 1 == n_steps or stop.requested:
                 write(time_label(t_next), row)
                 written = k + 1
@@ -260,9 +329,8 @@ def _run(ports: List[Port], row, columns: Sequence[str], t0: float, h: float, n_
                     return Outcome(INTERRUPTED, time_label(t_next),
                                    f"interrupted by the user at t={time_label(t_next)} s", k + 1)
         return Outcome(COMPLETED, time_label(t0 + n_steps * h), "", n_steps)
-    except FMICallException as e:
-        error = port.unit.fault(e.function, e.status, time_label(when))
-        return ended(DIVERGED if e.status == fmi2Discard else FAILED, str(error))
+    except StepFault as fault:
+        return ended(*step_failure(fault, row, columns, t, t_next, gauss_seidel))
     except KeyboardInterrupt:
         # no handler installed (not the main thread): the rows already written are what is kept
         return Outcome(INTERRUPTED, time_label(t0 + written * h), "interrupted by the user", written)
@@ -270,7 +338,8 @@ def _run(ports: List[Port], row, columns: Sequence[str], t0: float, h: float, n_
         progress.close()
 
 
-def _non_finite(row, columns: Sequence[str], t: float) -> str:
+def non_finite_message(row, columns: Sequence[str], t: float) -> str:
+    """Which outputs of the row became non-finite at t (the first few)."""
     bad = [c for c, v in zip(columns, row) if not math.isfinite(v)]
     what = ", ".join(bad[:5]) if bad else "the outputs (sum overflows)"
     return f"{what} became non-finite at t={time_label(t)} s"

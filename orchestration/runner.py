@@ -28,7 +28,8 @@ from .master import Outcome, StopRequest
 from .metrics import LIMIT_NAME, LoopMetrics
 from .progress import progress_for
 from .recorder import CsvRecorder
-from .scenarios import Scenario
+from .scenarios import PLANT, Scenario
+from .step_control import StepControl
 from .system import ConfigurationError, plan_system
 
 RESULTS_CSV = "results.csv"
@@ -59,9 +60,10 @@ class ResultSink:
 
 def cosim_engine(scenario: Scenario, fmus: Mapping[str, Path], sink, progress, stop: StopRequest) -> Outcome:
     plan = plan_system(scenario.system(fmus))
+    loop = None if scenario.step_tolerance is None else StepControl(rtol=scenario.step_tolerance, compare=(PLANT,))
     return master.simulate(plan, master=scenario.master, stop_time=scenario.stop_time, step=scenario.step,
                            output_interval=scenario.effective_output_interval(), sink=sink,
-                           progress=progress, stop=stop)
+                           progress=progress, stop=stop, loop=loop)
 
 
 def monolithic_engine(scenario: Scenario, fmus: Mapping[str, Path], sink, progress, stop: StopRequest) -> Outcome:
@@ -122,6 +124,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, *, fmus: Optional[Mapping[st
         "t_end": outcome.t_end,
         "message": outcome.message,
         "deflection_ratio_limit": outcome.constants.get(LIMIT_NAME),
+        "step_control": outcome.step_control,
         **(sink.metrics.result() if sink.metrics is not None else {}),
         "parameters": {str(ref): value for ref, value in scenario.values().items()},
         "constants": outcome.constants,

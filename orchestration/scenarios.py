@@ -20,6 +20,7 @@ Recorded: every connected output, every plant output and the controller's e, W_n
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Tuple
@@ -63,6 +64,8 @@ class Scenario:
     record: extra variables to record (``instance.variable``, base names allowed).
     output_interval: None for DEFAULT_OUTPUT_INTERVAL (or every step when that is not a
         whole number of steps).
+    step_tolerance: None for fixed steps; else the relative tolerance of the communication step
+        control (`step_control`) on the plant's outputs, `step` being the largest step.
     """
 
     case: int
@@ -75,6 +78,7 @@ class Scenario:
     engine: str = "cosim"
     overrides: Tuple[Tuple[str, str], ...] = ()
     record: Tuple[str, ...] = ()
+    step_tolerance: Optional[float] = None
 
     @property
     def controller_model(self) -> str:
@@ -88,6 +92,8 @@ class Scenario:
     def effective_output_interval(self) -> Optional[float]:
         if self.output_interval is not None:
             return self.output_interval
+        if not (math.isfinite(self.step) and self.step > 0):
+            return None      # the master rejects the step itself
         every = round(DEFAULT_OUTPUT_INTERVAL / self.step)
         return DEFAULT_OUTPUT_INTERVAL if every >= 1 and abs(every * self.step - DEFAULT_OUTPUT_INTERVAL) \
             <= 1e-9 * DEFAULT_OUTPUT_INTERVAL else None
@@ -139,6 +145,8 @@ def make_scenario(case: int, controller: str, alpha: Optional[float] = None, **o
     engine = options.get("engine", "cosim")
     if engine not in ENGINES:
         raise ConfigurationError(f"unknown engine '{engine}' (choose from {', '.join(ENGINES)})")
+    if options.get("step_tolerance") is not None and engine != "cosim":
+        raise ConfigurationError("step control applies to the co-simulation engine only")
     return Scenario(case, controller, CASES[case].alphas[0] if alpha is None else float(alpha), **options)
 
 

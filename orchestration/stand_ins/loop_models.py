@@ -10,8 +10,9 @@ its own cost per step measured against FMUs that cost almost nothing:
   Gauss-Seidel differ by O(h)); W_norm = |z_1| + |z_2|, V_norm = 0;
 * FakeArm: per link a damped inertia, J theta'' = tau - b theta' (b = parameter damping),
   integrated exactly for a torque held over the step; y = y_tip = theta, no flexible modes.
-  Test hooks: parameter fail_time (fmi2Error from the first step starting at or after it) and
-  diverge_time (fmi2Discard likewise);
+  Test hooks: parameter fail_time (fmi2Error from the first step starting at or after it),
+  diverge_time (fmi2Discard likewise) and max_step (fmi2Discard for any longer step, as from an
+  FMU whose integrator cannot take it);
 * FeedthroughArm: FakeArm whose y depends directly on tau (closes an algebraic loop);
 * ForceArm: FakeArm with the torque input in N instead of N.m (unit mismatch).
 
@@ -89,7 +90,8 @@ class FakeArm(FlexarmSlave):
         self.declare("tau", "input", shape=(2,), unit=self.TORQUE_UNIT, start=0.0, description="Torque at joint {i}")
         for name, unit, start in (("alpha", "1", 1.0), ("damping", "N.m.s/rad", 0.2), ("m_p", "kg", 0.0),
                                   ("J_p", "kg.m2", 0.0), ("deflection_ratio_limit", "1", 0.5),
-                                  ("J", "kg.m2", 0.1), ("fail_time", "s", NEVER), ("diverge_time", "s", NEVER)):
+                                  ("J", "kg.m2", 0.1), ("fail_time", "s", NEVER), ("diverge_time", "s", NEVER),
+                                  ("max_step", "s", NEVER)):
             self.declare(name, "parameter", unit=unit, start=start, min=0.0, description=f"Parameter {name}")
         self.declare("theta", "output", shape=(2,), unit="rad", description="Joint angle {i}")
         self.declare("theta_dot", "output", shape=(2,), unit="rad/s", description="Joint rate {i}")
@@ -111,6 +113,9 @@ class FakeArm(FlexarmSlave):
             self.reject(f"FakeArm: simulated actuator fault in the step from t={t:.6g} s")
         if t >= self.diverge_time:
             self.log(f"FakeArm: state out of range in the step from t={t:.6g} s")
+            return False
+        if h > self.max_step:
+            self.log(f"FakeArm: step {h:.6g} s longer than max_step from t={t:.6g} s")
             return False
         rate = self.damping / self.J            # omega' = tau / J - rate * omega
         decay = math.exp(-rate * h)
