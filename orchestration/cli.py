@@ -41,9 +41,9 @@ orchestration.metrics."""
 COMMAND_MODULES = {
     "reproduce": ("reproduce", "run every case of the paper's section 5, draw Figs. 2-9 and write a report"),
     "check": ("check", "check FMUs: validation, FMI rules, C host, simulation"),
-    "ssp": ("ssp", "write the paper's loop as an SSP package"),
-    "container": ("container", "pack the paper's loop into one FMU"),
-    "sweep": ("sweep", "run a scenario over a grid of parameter values"),
+    "export-fmu": ("container", "pack a paper case into one closed-loop FMU"),
+    "export-ssp": ("ssp", "write a paper case as an SSP 1.0 package"),
+    "sweep": ("sweep", "run a parameter sweep on a Dask cluster, or plot one"),
     "bench": ("bench", "time the engines, the master and the right-hand sides"),
 }
 

@@ -129,3 +129,21 @@ def test_ctrl_c_keeps_what_was_computed(fmus, tmp_path):
     assert metrics["status"] == "interrupted" and 0 < metrics["t_end"] < 1000
     assert table["time"][-1] == metrics["t_end"]
     assert not list(tmp_path.glob(".results.csv.*"))
+
+
+def test_help_lists_every_command_without_importing_their_modules():
+    from orchestration.cli import COMMAND_MODULES
+    probe = ("import sys\nfrom orchestration import cli\ncli._parser(None).format_help()\n"
+             "print(' '.join(m for m in sys.modules if m.startswith('orchestration.')))")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    loaded = subprocess.run([sys.executable, "-c", probe], cwd=REPO, env=env, capture_output=True, text=True,
+                            check=True).stdout.split()
+    assert not {f"orchestration.{module}" for module, _ in COMMAND_MODULES.values()} & set(loaded)
+    usage = subprocess.run([sys.executable, "-m", "orchestration.cli", "--help"], cwd=REPO, env=env,
+                           capture_output=True, text=True, check=True).stdout
+    for command, (module, _) in COMMAND_MODULES.items():
+        if (REPO / "orchestration" / f"{module}.py").is_file():
+            assert command in usage, command
+    bench = subprocess.run([sys.executable, "-m", "orchestration.cli", "bench", "--help"], cwd=REPO, env=env,
+                           capture_output=True, text=True, check=True).stdout
+    assert "--quick" in bench and "--json" in bench
