@@ -19,7 +19,8 @@ One run measures, each timing the median of `Settings.repeats` repeats (fresh FM
 * profile: cProfile of a short co-simulation of the reference scenario, split into the plant's,
   the controller's and the trajectory's doStep, the fmpy/binary layer around them, get/set,
   writing results, the loop itself and the set-up;
-* ``--reproduce``: wall time of ``flexarm reproduce`` in a fresh process.
+* ``--reproduce``: wall time of ``flexarm reproduce`` in a fresh process;
+* ``--long``: the long runs of `long_runs` (minutes).
 
 A figure that cannot be measured in this installation (no monolithic engine, no ``reproduce``
 command) is null in the JSON and named under ``missing``. Nothing is asserted: the numbers are
@@ -51,6 +52,7 @@ from fmpy.fmi2 import fmi2True
 
 from . import master
 from .fmu_unit import FmuUnit
+from .long_runs import format_long_runs, long_runs
 from .progress import NoProgress
 from .runner import ENGINES, ResultSink, find_fmus, write_json
 from .scenarios import Scenario, make_scenario
@@ -353,7 +355,7 @@ def _reference(runs: List[Dict[str, object]]) -> Optional[float]:
                 None)
 
 
-def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: bool = False,
+def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: bool = False, long: bool = False,
               say: Callable[[str], None] = lambda line: None) -> Dict[str, object]:
     """Every measurement of the module docstring; the JSON-ready report."""
     fmus = find_fmus(fmu_dir)
@@ -393,6 +395,8 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
     }
     if reproduce:
         report["reproduce_s"] = reproduce_s
+    if long:
+        report["long_runs"] = long_runs(fmus, say)
     return report
 
 
@@ -432,6 +436,8 @@ def format_report(report: Dict[str, object]) -> str:
               for part, seconds in p["parts_s"].items()]
     if "reproduce_s" in report:
         lines += ["", f"flexarm reproduce: {_g(report['reproduce_s'])} s"]
+    if "long_runs" in report:
+        lines += ["", format_long_runs(report["long_runs"])]
     if report["missing"]:
         lines += ["", "not measured:"] + [f"  {item}" for item in report["missing"]]
     return "\n".join(lines)
@@ -444,6 +450,8 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the report as JSON")
     parser.add_argument("--quick", action="store_true", help="short runs, one repeat (seconds, for CI)")
     parser.add_argument("--reproduce", action="store_true", help="also time `flexarm reproduce`")
+    parser.add_argument("--long", action="store_true", help="also run the long runs: 1000 s of each paper "
+                        "scenario, energy of the free undamped arm over 1000 s (minutes)")
     parser.add_argument("--fmus", type=Path, help="directory of <model>.fmu files to use instead of building them")
     parser.set_defaults(handler=bench_command)
     return parser
@@ -451,7 +459,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 def bench_command(args) -> int:
     settings = QUICK if args.quick else FULL
-    report = run_bench(settings, args.fmus, reproduce=args.reproduce,
+    report = run_bench(settings, args.fmus, reproduce=args.reproduce, long=args.long,
                        say=lambda line: print(f"bench: {line}", file=sys.stderr, flush=True))
     print(format_report(report))
     if args.json is not None:

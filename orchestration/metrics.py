@@ -21,13 +21,15 @@ from __future__ import annotations
 
 import math
 import re
-from array import array
+from collections import deque
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Deque, Dict, List, Optional, Sequence, Tuple
 
 from .recorder import column_name
 
 LIMIT_NAME = "plant.deflection_ratio_limit"
+#: The tail is the last quarter of the time reached.
+TAIL_FRACTION = 0.75
 _INDEXED = re.compile(r"^(?P<base>[^\[]+)\[(?P<i>\d+)(;(?P<j>\d+))?\]$")
 
 
@@ -40,8 +42,57 @@ def _links(columns: Sequence[str]) -> List[int]:
     return sorted(links)
 
 
+class ExactSum:
+    """A running sum that is exact until `value` rounds it once (Shewchuk's partials, as math.fsum),
+    so a streamed sum equals math.fsum of all the terms."""
+
+    def __init__(self):
+        self.partials: List[float] = []
+        self.special = 0.0          # sum of the non-finite terms, which partials cannot hold
+
+    def add(self, x: float) -> None:
+        if not math.isfinite(x):
+            self.special += x
+            return
+        partials, i = self.partials, 0
+        for y in partials:
+            if abs(x) < abs(y):
+                x, y = y, x
+            hi = x + y
+            lo = y - (hi - x)
+            if lo:
+                partials[i] = lo
+                i += 1
+            x = hi
+        partials[i:] = [x]
+
+    def value(self) -> float:
+        return math.fsum(self.partials) + self.special
+
+
+class TailMax:
+    """The maximum of the values added at times >= a start that only moves forward (a sliding-window
+    maximum: a deque of the values not exceeded by any later one, decreasing from the front)."""
+
+    def __init__(self):
+        self._candidates: Deque[Tuple[float, float]] = deque()
+
+    def add(self, time: float, value: float, window_start: float) -> None:
+        candidates = self._candidates
+        while candidates and candidates[-1][1] <= value:
+            candidates.pop()
+        candidates.append((time, value))
+        while candidates[0][0] < window_start:      # the value just added stays: time >= window_start
+            candidates.popleft()
+
+    def value(self) -> float:
+        return self._candidates[0][1] if self._candidates else 0.0
+
+
 class LoopMetrics:
-    """Streaming accumulator: `add` each row, then `result`."""
+    """Streaming accumulator: `add` each row, then `result`. Its memory does not grow with the rows
+    (except for the tail maxima's candidates: at most the rows of the last quarter, in practice the
+    few peaks of a settling error)."""
 
     def __init__(self, columns: Sequence[str], constants: Dict[str, float]):
         at = {c: k for k, c in enumerate(columns)}
@@ -62,21 +113,35 @@ class LoopMetrics:
         self._tip = self._yd and self._ytip and list(zip(self._yd, self._ytip))
         self.limit = constants.get(LIMIT_NAME)
         n = len(self.links)
-        self._time = array("d")
-        self._abs_e = [array("d") for _ in range(n)]
-        self._abs_tip = [array("d") for _ in range(n)]
+        self.rows = 0
+        self.t_first = self.t_last = 0.0
+        self._squares_e = [ExactSum() for _ in range(n)]
+        self._squares_tip = [ExactSum() for _ in range(n)]
+        self._tail_e = [TailMax() for _ in range(n)]
+        self._tail_tip = [TailMax() for _ in range(n)]
         self._peak_tau = [0.0] * n
         self._peak_mode = [0.0] * n
         self.t_invalid: Optional[float] = None
 
+    def _tail_start(self) -> float:
+        return self.t_first + TAIL_FRACTION * (self.t_last - self.t_first)
+
     def add(self, time: float, values: Sequence[float]) -> None:
-        self._time.append(time)
+        if not self.rows:
+            self.t_first = time
+        self.rows += 1
+        self.t_last = time
+        tail_start = self._tail_start()
         for n in range(len(self.links)):
             if self._e:
-                self._abs_e[n].append(abs(values[self._e[n]]))
+                error = abs(values[self._e[n]])
+                self._squares_e[n].add(error * error)
+                self._tail_e[n].add(time, error, tail_start)
             if self._tip:
                 yd, ytip = self._tip[n]
-                self._abs_tip[n].append(abs(values[yd] - values[ytip]))
+                error = abs(values[yd] - values[ytip])
+                self._squares_tip[n].add(error * error)
+                self._tail_tip[n].add(time, error, tail_start)
             if self._tau:
                 self._peak_tau[n] = max(self._peak_tau[n], abs(values[self._tau[n]]))
             if self._delta:
@@ -86,24 +151,22 @@ class LoopMetrics:
             self.t_invalid = time
 
     def result(self) -> Dict[str, object]:
-        t = self._time
-        tail_from = t[0] + 0.75 * (t[-1] - t[0]) if t else 0.0
-        first_tail = next((k for k, tk in enumerate(t) if tk >= tail_from), len(t))
+        rows = self.rows
 
-        def rms(series: List[array]) -> Optional[List[float]]:
-            return [math.sqrt(math.fsum(v * v for v in s) / len(s)) for s in series] if t else None
+        def rms(sums: List[ExactSum]) -> Optional[List[float]]:
+            return [math.sqrt(s.value() / rows) for s in sums] if rows else None
 
-        def tail_max(series: List[array]) -> Optional[List[float]]:
-            return [max(s[first_tail:], default=0.0) for s in series] if t else None
+        def tail_max(tails: List[TailMax]) -> Optional[List[float]]:
+            return [t.value() for t in tails] if rows else None
 
         return {
             "t_invalid": self.t_invalid,
-            "rms_output_error": rms(self._abs_e) if self._e else None,
-            "rms_tip_error": rms(self._abs_tip) if self._tip else None,
-            "tail_max_output_error": tail_max(self._abs_e) if self._e else None,
-            "tail_max_tip_error": tail_max(self._abs_tip) if self._tip else None,
-            "peak_torque": list(self._peak_tau) if self._tau and t else None,
-            "peak_mode": list(self._peak_mode) if self._delta and t else None,
+            "rms_output_error": rms(self._squares_e) if self._e else None,
+            "rms_tip_error": rms(self._squares_tip) if self._tip else None,
+            "tail_max_output_error": tail_max(self._tail_e) if self._e else None,
+            "tail_max_tip_error": tail_max(self._tail_tip) if self._tip else None,
+            "peak_torque": list(self._peak_tau) if self._tau and rows else None,
+            "peak_mode": list(self._peak_mode) if self._delta and rows else None,
         }
 
 
