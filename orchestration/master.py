@@ -23,7 +23,8 @@ row), each instance fills its slice with one fmi2GetReal and takes its inputs wi
 fmi2SetReal from a ctypes buffer filled by index; nothing is looked up by name while stepping.
 
 Ends of a run: ``completed``; ``diverged`` when an instance returns fmi2Discard or an output
-becomes non-finite (a result: the rows up to the last consistent point are kept); ``failed``
+becomes non-finite, also when that output reached another instance's inputs first and was refused
+there (a result: the rows up to the last consistent point are kept); ``failed``
 when an instance returns fmi2Error or fmi2Fatal (message naming instance, time, FMU log);
 ``interrupted`` on Ctrl-C (the loop stops at the end of the current step). In every case the
 last consistent communication point is written to the sink even when it is off the output grid.
