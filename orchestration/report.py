@@ -23,6 +23,7 @@ from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 from .divergence import ARM
 from .figures import FIGURES
 from .master import COMPLETED, DIVERGED
+from .metrics import TAIL_FRACTION
 
 #: rad; 1 mrad is 0.5 mm at the tip of a 0.5 m link.
 ZERO_TIP_ERROR = 1e-3
@@ -60,7 +61,7 @@ def _not_settled(entry: Entry) -> Optional[str]:
     """Why the tail of `entry` cannot show settled behaviour, or None when it can."""
     if entry["status"] != COMPLETED:
         return f"the run {_ended(entry)}"
-    tail_from = 0.75 * float(entry["t_end"])
+    tail_from = TAIL_FRACTION * float(entry["t_end"])   # the runs start at t = 0
     if entry.get("t_rest") is None:
         return f"the desired trajectory still moves at the end of the run (t = {entry['t_end']:g} s)"
     if tail_from < entry["t_rest"]:

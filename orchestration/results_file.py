@@ -6,6 +6,8 @@ from typing import Dict, Iterator
 
 import numpy as np
 
+from .metrics import TAIL_FRACTION
+
 
 class Results:
     """The columns of a results file: ``results["plant.y_tip[1]"]`` is an array over ``results.time``."""
@@ -26,7 +28,7 @@ class Results:
     def tail(self) -> np.ndarray:
         """Mask of the last quarter of the time reached, the window of the tail metrics (`metrics`)."""
         t = self.time
-        return t >= t[0] + 0.75 * (t[-1] - t[0]) if t.size else np.zeros(0, bool)
+        return t >= t[0] + TAIL_FRACTION * (t[-1] - t[0]) if t.size else np.zeros(0, bool)
 
 
 def read_results(path: Path) -> Results:
