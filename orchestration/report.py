@@ -246,6 +246,8 @@ def _unfinished_section(entries: Sequence[Entry]) -> List[str]:
         evidence = e.get("divergence")
         if evidence:
             lines.append(f"  - Monolithic run of the same scenario: {_monolithic_text(evidence['monolithic'])}.")
+            if evidence.get("loop_eigenvalue_error"):
+                lines.append(f"  - Loop eigenvalue estimate failed: {evidence['loop_eigenvalue_error']}")
             lines.append(f"  - Evidence: {evidence['reason']}.")
             lines.append(f"  - Classification: **{evidence['classification']}**.")
         else:

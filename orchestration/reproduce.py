@@ -95,7 +95,7 @@ def _evidence_task(scenario: Scenario, cosim: Dict[str, object], out_dir: Path,
             monolithic = run_scenario(replace(scenario, engine="monolithic"), mono_dir, fmus=fmus, quiet=True)
             evidence["monolithic"] = {"available": True,
                                       **{k: monolithic.get(k) for k in MONOLITHIC_SUMMARY},
-                                      "results_csv": str(Path(scenario.name, MONOLITHIC_DIR, RESULTS_CSV))}
+                                      "results_csv": Path(scenario.name, MONOLITHIC_DIR, RESULTS_CSV).as_posix()}
         except Exception as error:  # recorded as evidence: one failed check must not end the batch
             evidence["monolithic"] = {"available": False, "reason": f"the monolithic run failed: {error}"}
         try:
@@ -226,8 +226,8 @@ def reproduce(out_dir: Path, fmus: Mapping[str, Path], *, stop_time: float = DEF
         entry = {"name": s.name, **entries[s.name], "zeros": zeros_summary(s)}
         csv_path = out_dir / s.name / RESULTS_CSV
         if entry["status"] != NOT_RUN and csv_path.is_file():
-            entry["results_csv"] = str(Path(s.name, RESULTS_CSV))
-            entry["metrics_json"] = str(Path(s.name, METRICS_JSON))
+            entry["results_csv"] = Path(s.name, RESULTS_CSV).as_posix()
+            entry["metrics_json"] = Path(s.name, METRICS_JSON).as_posix()
             entry.update(deflection_evidence(csv_path))
         summary_entries.append(entry)
     summary = {"settings": {"stop_time": stop_time, "step": step, "workers": workers},
