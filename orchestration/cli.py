@@ -30,8 +30,8 @@ CSV_HELP = """\
 results.csv: first column "time", then one column per recorded signal named instance.variable
 (every connected output, every plant output, controller e, W_norm, V_norm, and --record); FMI
 names with two indices use a semicolon, plant.delta[1;2] for plant.delta[1,2]. Readable with
-fmpy.util.read_csv. metrics.json: run settings, status, t_end, message and the metrics of
-orchestration.metrics."""
+fmpy.util.read_csv. metrics.json: run settings, status, t_end, message, the metrics of
+orchestration.metrics and, with --step-control, its statistics (step_control)."""
 
 
 #: Commands defined in modules of this package: command -> (module, help line of ``flexarm --help``).

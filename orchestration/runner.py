@@ -124,7 +124,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, *, fmus: Optional[Mapping[st
         "t_end": outcome.t_end,
         "message": outcome.message,
         "deflection_ratio_limit": outcome.constants.get(LIMIT_NAME),
-        "step_control": outcome.step_control,
+        **({} if outcome.step_control is None else {"step_control": outcome.step_control}),
         **(sink.metrics.result() if sink.metrics is not None else {}),
         "parameters": {str(ref): value for ref, value in scenario.values().items()},
         "constants": outcome.constants,
