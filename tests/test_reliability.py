@@ -187,9 +187,7 @@ def _reused_instance(fmu_dir, tmp_path_factory, model):
 
 
 @pytest.mark.parametrize("model", [
-    pytest.param("FlexibleArm", marks=pytest.mark.xfail(
-        raises=AssertionError, reason="known: parameters whose clamped-mass modes cannot be found (e.g. rho[1] = "
-        "2.8e-300) raise RuntimeError in exit_initialization_mode, which the binary reports as fmi2Fatal")),
+    "FlexibleArm",
     *MODELS[1:]])
 def test_random_values_in_range_give_finite_outputs_or_an_error(fmu_dir, tmp_path_factory, model):
     md = read_model_description(str(fmu_dir[model]))

@@ -84,7 +84,9 @@ def clamped_mass_modes(n_modes, length, rho, EI, M_L=0.0, J_L=0.0):
     """Solve the clamped-mass eigenproblem of one link and return its first ``n_modes`` modes."""
     if n_modes < 1:
         raise ValueError(f"n_modes must be >= 1, got {n_modes}")
-    f = lambda b: _frequency_function(b, length, rho, EI, M_L, J_L)  # noqa: E731
+    def f(b):
+        with np.errstate(all="ignore"):
+            return _frequency_function(b, length, rho, EI, M_L, J_L)
     roots = []
     # The clamped-free roots are near (2k-1) pi / 2 / l; a tip load only lowers them, so a scan from
     # a small beta with a step well below pi / l brackets every root in order.
@@ -96,7 +98,9 @@ def clamped_mass_modes(n_modes, length, rho, EI, M_L=0.0, J_L=0.0):
             if len(roots) == n_modes:
                 break
     if len(roots) < n_modes:
-        raise RuntimeError(f"found only {len(roots)} of {n_modes} clamped-mass modes")
+        raise ValueError(f"found only {len(roots)} of {n_modes} clamped-mass modes for l = {length:g} m, "
+                         f"rho = {rho:g} kg/m, EI = {EI:g} N m^2, tip mass {M_L:g} kg, tip inertia {J_L:g} kg m^2: "
+                         "parameters outside the range the modes can be computed in")
     beta = np.array(roots)
     omega = beta ** 2 * math.sqrt(EI / rho)
 
@@ -118,11 +122,16 @@ def clamped_mass_modes(n_modes, length, rho, EI, M_L=0.0, J_L=0.0):
     phi = np.array([_shape(b, c[0], c[1], x, 0) for b, c in zip(beta, coefficients)])
     tip = np.array([_shape(b, c[0], c[1], np.float64(length), 0) for b, c in zip(beta, coefficients)])
     slope = np.array([_shape(b, c[0], c[1], np.float64(length), 1) for b, c in zip(beta, coefficients)])
-    return LinkModes(
+    modes = LinkModes(
         beta=beta, omega=omega, frequency_hz=omega / (2 * math.pi), coefficients=coefficients,
         sigma=rho * phi @ w, psi=rho * phi @ (w * x), Phi=rho * (phi * w) @ phi.T,
         tip=tip, tip_slope=slope, stiffness=link_mass * omega ** 2,
     )
+    if not all(np.all(np.isfinite(a)) for a in (modes.omega, modes.sigma, modes.psi, modes.Phi, modes.tip,
+                                                 modes.tip_slope, modes.stiffness)):
+        raise ValueError(f"the clamped-mass modes for l = {length:g} m, rho = {rho:g} kg/m, EI = {EI:g} N m^2 "
+                         "are not finite: parameters outside the range the modes can be computed in")
+    return modes
 
 
 def _bisect(f, a, b, tol=1e-14):

@@ -6,6 +6,7 @@ never directly on the torque input, so a master can close a loop through this FM
 loop.
 """
 import numpy as np
+from pythonfmu.enums import Fmi2Status
 
 from ..slave_base import FlexarmSlave
 from .arm_model import MAX_MODES, ArmModel, ArmParameters
@@ -112,17 +113,20 @@ class FlexibleArm(FlexarmSlave):
         try:
             x = self.integrator.advance(self.x, self.tau, h)
         except StepFailure as failure:
-            self.log(f"integration failed in [{t:.6g}, {t + h:.6g}] s: {failure}; state kept at t = {t:.6g} s")
+            self.log(f"integration failed in [{t:.6g}, {t + h:.6g}] s: {failure}; state kept at t = {t:.6g} s",
+                     Fmi2Status.discard)
             return False
         if not np.all(np.isfinite(x)):
-            self.log(f"state became non-finite in [{t:.6g}, {t + h:.6g}] s; state kept at t = {t:.6g} s")
+            self.log(f"state became non-finite in [{t:.6g}, {t + h:.6g}] s; state kept at t = {t:.6g} s",
+                     Fmi2Status.discard)
             return False
         out = self.model.outputs(x, self.alpha)
         ratio = out.deflection_ratio
         if np.any(ratio > self.divergence_ratio):
             i = int(np.argmax(ratio))
             self.log(f"diverged at t = {t + h:.6g} s: |d[{i + 1}]| / l[{i + 1}] = {ratio[i]:.3g} exceeds "
-                     f"divergence_ratio = {self.divergence_ratio:g}; state kept at t = {t:.6g} s")
+                     f"divergence_ratio = {self.divergence_ratio:g}; state kept at t = {t:.6g} s",
+                     Fmi2Status.discard)
             return False
         self.x = x
         self._publish(out)
