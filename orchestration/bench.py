@@ -186,10 +186,8 @@ def _on_instances(scenario: Scenario, fmus, measure: Callable[[List[master.Port]
     try:
         master.set_up(plan, units, scenario.stop_time)
         row = (ctypes.c_double * len(plan.columns))()
-        ports = [master.Port(units[i], plan.units[i], row) for i in plan.order]
-        for port in ports:
-            port.push()
-            port.fetch()
+        ports = master.make_ports(plan, units, row)
+        master.resolve(ports)
         return measure(ports)
     finally:
         for unit in units:

@@ -1,13 +1,17 @@
 """Master algorithms and the fixed-step co-simulation loop (`step_control` varies the step).
 
 Every instance advances from t_k to t_{k+1} = t_0 + (k+1) h (computed from k, so no drift).
-At each communication point the instances are visited in the order of `system.SystemPlan.order`
-(direct-feedthrough order): the inputs of an instance are set from the latest outputs, then its
-outputs are got, so an output that depends directly on an input is read after that input is set.
+A communication point is resolved in one pass over the instances in the order of
+`system.SystemPlan.order` (direct-feedthrough order): the inputs of an instance fed by instances
+earlier in the order are set, then its outputs are got, so an output that depends directly on an
+input is read after that input is set. After the pass the remaining inputs, fed by the same or a
+later instance (outputs that were not yet got when the instance was visited; by the order, no
+output depends directly on them), are set too. Every instance then holds all its inputs at the
+communication point.
 
-* ``jacobi``: every instance steps from t_k with the inputs set at t_k (so the order of the
-  fmi2DoStep calls does not matter); then the communication point t_{k+1} is resolved in one
-  pass as above.
+* ``jacobi``: every instance steps from t_k with its inputs equal to the outputs at t_k (so the
+  order of the fmi2DoStep calls does not matter); then the communication point t_{k+1} is
+  resolved as above.
 * ``gauss-seidel``: one sweep per step in that order: set the inputs of an instance from the
   outputs already at t_{k+1} (instances stepped earlier in the sweep) or still at t_k (the
   others), step it, get its outputs. An instance stepped after the producers of its inputs is
@@ -20,7 +24,9 @@ Both are first-order accurate in h for a closed loop of state-space units and ag
 
 Hot path: all outputs of all instances live in one ctypes array (the output row, also the CSV
 row), each instance fills its slice with one fmi2GetReal and takes its inputs with one
-fmi2SetReal from a ctypes buffer filled by index; nothing is looked up by name while stepping.
+fmi2SetReal (two for an instance fed from both sides of it in the order, when resolving a
+communication point) from a ctypes buffer filled by index; nothing is looked up by name while
+stepping.
 
 Ends of a run: ``completed``; ``diverged`` when an instance returns fmi2Discard or an output
 becomes non-finite, also when that output reached another instance's inputs first and was refused
@@ -37,7 +43,7 @@ import signal
 import threading
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Callable, Dict, Iterator, List, Optional, Protocol, Sequence, Tuple
+from typing import Callable, Dict, Iterator, List, Optional, Protocol, Sequence, Set, Tuple
 
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Discard, fmi2False, fmi2True
@@ -136,25 +142,23 @@ class Port:
     ``set_real(component, in_vr, n_in, in_buf)`` after ``in_buf[i] = row[j] for i, j in feeds``
     (`row` is the system's output row), ``do_step(component, t, h, fmi2True)`` and
     ``get_real(component, out_vr, n_out, out_view)``, `out_view` being the instance's slice of `row`.
+    ``push`` sets all inputs, ``push_upstream`` those whose sources are in `upstream` (the row
+    positions of the instances before this one in the visiting order), ``push_late`` the others.
     rolls_back: the master may set an earlier FMU state, so doStep is told not to discard them.
     """
 
-    def __init__(self, unit: FmuUnit, plan_unit, row, rolls_back: bool = False):
+    def __init__(self, unit: FmuUnit, plan_unit, row, upstream: Set[int], rolls_back: bool = False):
         self.component, self.set_real, self.get_real, self.do_step = unit.io_functions()
         self.unit, self.row = unit, row
-        self.n_in, self.n_out = n_in, n_out = len(plan_unit.inputs), len(plan_unit.outputs)
-        self.in_vr = (ctypes.c_uint * n_in)(*[v.valueReference for v, _ in plan_unit.inputs])
-        self.in_buf = (ctypes.c_double * n_in)()
+        inputs = [(v.valueReference, source) for v, source in plan_unit.inputs]
+        n_out = len(plan_unit.outputs)
+        self.n_in, self.n_out = len(inputs), n_out
+        self.in_vr, self.in_buf, self.feeds, self.push = self._setter(inputs)
+        self.push_upstream = self._setter([(vr, j) for vr, j in inputs if j in upstream])[3]
+        self.push_late = self._setter([(vr, j) for vr, j in inputs if j not in upstream])[3]
         self.out_vr = (ctypes.c_uint * n_out)(*[v.valueReference for v in plan_unit.outputs])
         self.out_view = (ctypes.c_double * n_out).from_buffer(row, plan_unit.offset * ctypes.sizeof(ctypes.c_double))
-        self.feeds = tuple(enumerate(source for _, source in plan_unit.inputs))
-        comp, set_real, get_real, do_step = self.component, self.set_real, self.get_real, self.do_step
-        in_vr, in_buf, out_vr, out_view, feeds = self.in_vr, self.in_buf, self.out_vr, self.out_view, self.feeds
-
-        def push():
-            for i, j in feeds:
-                in_buf[i] = row[j]
-            set_real(comp, in_vr, n_in, in_buf)
+        comp, get_real, do_step, out_vr, out_view = self.component, self.get_real, self.do_step, self.out_vr, self.out_view
 
         def fetch():
             get_real(comp, out_vr, n_out, out_view)
@@ -164,10 +168,37 @@ class Port:
         def step(t, h):
             do_step(comp, t, h, no_earlier_state)
 
-        nothing = lambda: None  # noqa: E731 - an instance without inputs or outputs skips the call
-        self.push = push if n_in else nothing
-        self.fetch = fetch if n_out else nothing
+        self.fetch = fetch if n_out else _nothing
         self.step = step
+
+    def _setter(self, inputs: Sequence[Tuple[int, int]]):
+        """(value references, buffer, feeds, function) setting `inputs`, (value reference, row
+        position) pairs, from the row with one fmi2SetReal; the function does nothing without inputs."""
+        comp, set_real, row, n = self.component, self.set_real, self.row, len(inputs)
+        vr = (ctypes.c_uint * n)(*[r for r, _ in inputs])
+        buf = (ctypes.c_double * n)()
+        feeds = tuple(enumerate(j for _, j in inputs))
+
+        def push():
+            for i, j in feeds:
+                buf[i] = row[j]
+            set_real(comp, vr, n, buf)
+
+        return vr, buf, feeds, (push if n else _nothing)
+
+
+def _nothing() -> None:
+    """Stands for a call an instance without inputs (or outputs) skips."""
+
+
+def make_ports(plan: SystemPlan, units: Sequence[FmuUnit], row, rolls_back: bool = False) -> List[Port]:
+    """The ports of the instances of `plan` in its visiting order, sharing the output row `row`."""
+    ports, upstream = [], set()
+    for i in plan.order:
+        plan_unit = plan.units[i]
+        ports.append(Port(units[i], plan_unit, row, frozenset(upstream), rolls_back))
+        upstream.update(range(plan_unit.offset, plan_unit.offset + len(plan_unit.outputs)))
+    return ports
 
 
 class StepFault(Exception):
@@ -202,11 +233,17 @@ def macro_step(ports: Sequence[Port], gauss_seidel: bool) -> Callable[[float, fl
 
 
 def resolve(ports: Sequence[Port]) -> None:
-    """Set the inputs and get the outputs of every instance, in order (a communication point)."""
+    """Resolve a communication point (module docstring): in order, set the inputs fed from earlier
+    instances and get the outputs of every instance; then set the remaining inputs."""
     for port in ports:
         try:
-            port.push()
+            port.push_upstream()
             port.fetch()
+        except FMICallException as e:
+            raise StepFault(port, e) from None
+    for port in ports:
+        try:
+            port.push_late()
         except FMICallException as e:
             raise StepFault(port, e) from None
 
@@ -261,7 +298,7 @@ def simulate(plan: SystemPlan, *, master: str, stop_time: float, step: float,
         sink.begin(plan.columns, constants)
         row = (ctypes.c_double * len(plan.columns))()
         rolls_back = loop is not None and loop.rolls_back
-        ports = [Port(units[i], plan.units[i], row, rolls_back) for i in plan.order]
+        ports = make_ports(plan, units, row, rolls_back)
         outcome = run(ports, row, plan.columns, plan.start_time, step, n_steps, every,
                       master == "gauss-seidel", sink, progress, stop)
         outcome.constants = constants

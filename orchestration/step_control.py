@@ -3,7 +3,8 @@
 The fixed-step master advances by the nominal step h everywhere. With step control, a step of
 size s from the communication point t is tried like this:
 
-1. every instance's state is saved (fmi2GetFMUstate), with the output row;
+1. every instance's state is saved (fmi2GetFMUstate), with the output row; the point is
+   resolved, so the saved states hold the inputs at t that a Jacobi step starts from;
 2. the whole system advances by s (one macro step of the chosen master), giving outputs y1; it
    is set back (fmi2SetFMUstate) and advances by two steps of s/2, giving y2;
 3. the step is rejected, the system set back to t and the step tried again with half the size,

@@ -84,6 +84,23 @@ def test_jacobi_and_gauss_seidel_converge_to_each_other(fakes):
     assert gaps[1] < 0.65 * gaps[0] and gaps[2] < 0.65 * gaps[1]
 
 
+def test_plant_steps_with_the_torque_of_the_communication_point(fakes):
+    """Both masters step the plant from t_k with the controller's torque at t_k, the first step
+    with the torque computed from the initial outputs: FakeArm integrates a held torque exactly,
+    so every row follows from the previous one."""
+    h, J, damping = 1e-3, 0.1, 0.2             # FakeArm's default J and damping
+    rate, decay = damping / J, math.exp(-damping / J * h)
+    for name in master.MASTERS:
+        _, sink = simulate(loop_spec(fakes), name, h, stop_time=0.05, output_interval=None)
+        for i in (1, 2):
+            theta, omega = sink.column(f"plant.theta[{i}]"), sink.column(f"plant.theta_dot[{i}]")
+            tau = sink.column(f"controller.tau[{i}]")
+            assert tau[0] != 0.0
+            omega_inf = tau[:-1] / damping
+            expected = theta[:-1] + omega_inf * h + (omega[:-1] - omega_inf) * (1.0 - decay) / rate
+            np.testing.assert_allclose(theta[1:], expected, rtol=1e-12, atol=1e-15, err_msg=name)
+
+
 def test_feedthrough_order_and_plan(fakes):
     plan = plan_system(loop_spec(fakes))
     assert [plan.units[i].name for i in plan.order] == [TRAJECTORY, PLANT, CONTROLLER]
