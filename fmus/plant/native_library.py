@@ -6,7 +6,8 @@ slower). The library is looked up, in order:
 
 1. ``native/libflexarm_plant.so`` next to the sources (``flexarm build`` compiles it into every FMU);
 2. a copy compiled on first use with the system C compiler (``cc``, or ``$CC``) into a cache directory,
-   ``$FLEXARM_CACHE_DIR`` or ``~/.cache/flexarm-cosim``, keyed by a hash of the sources;
+   ``$FLEXARM_CACHE_DIR``, else ``~/.cache/flexarm-cosim`` or, if that is not writable, one in the
+   temporary directory, keyed by a hash of the sources;
 3. none (no compiler, or ``FLEXARM_NO_NATIVE=1``): the Python twins are used.
 """
 import ctypes
@@ -57,14 +58,20 @@ def compile_library(target):
 
 def cached_library():
     """Path of the library compiled from the current sources (compiling it once if needed), or None."""
-    cache = Path(os.environ.get("FLEXARM_CACHE_DIR") or Path.home() / ".cache" / "flexarm-cosim")
-    cached = cache / source_hash() / LIBRARY_NAME
-    if cached.exists():
-        return cached
-    try:
-        return compile_library(cached)
-    except (OSError, RuntimeError):
-        return None
+    home_cache = Path.home() / ".cache" / "flexarm-cosim"
+    caches = [Path(os.environ["FLEXARM_CACHE_DIR"])] if os.environ.get("FLEXARM_CACHE_DIR") else \
+        [home_cache, Path(tempfile.gettempdir()) / f"flexarm-cosim-{os.getuid() if hasattr(os, 'getuid') else 0}"]
+    for cache in caches:
+        cached = cache / source_hash() / LIBRARY_NAME
+        if cached.exists():
+            return cached
+        try:
+            return compile_library(cached)
+        except OSError:
+            continue            # not writable: try the next place
+        except RuntimeError:
+            return None
+    return None
 
 
 def library():
