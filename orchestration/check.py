@@ -38,22 +38,20 @@ import tempfile
 import traceback
 import xml.etree.ElementTree as ET
 import zipfile
-from ctypes import byref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-from fmpy import calloc, extract, free, read_model_description, simulate_fmu
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-from fmpy.logging import addLoggerProxy
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi2 import FMU2Slave
 from fmpy.model_description import ModelDescription
 from fmpy.ssp.ssd import read_ssd
 from fmpy.validation import validate_fmu
 
 from .build import compile_c_host, ensure_fmus
 from .container import write_container_fmu
+from .fmu_log_callbacks import InstanceCallbacks
 from .runner import DEFAULT_FMU_DIR
 from .scenarios import CASES, CONTROLLER_MODELS, make_scenario
 from .ssp import read_ssp_system, simulate_with_fmpy, write_ssp
@@ -104,15 +102,11 @@ class FmpyInstance:
         self.unzip_dir = Path(extract(str(fmu), unzipdir=str(Path(work_dir) / f"{Path(fmu).stem}_{instance_name}")))
         self.model_description = read_model_description(str(self.unzip_dir))
         self.messages: List[Tuple[int, str, str]] = []
-        self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._record)
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(self._callbacks))
+        self._callbacks = InstanceCallbacks(self._record)
         self.slave = FMU2Slave(guid=self.model_description.guid, unzipDirectory=str(self.unzip_dir),
                                modelIdentifier=self.model_description.coSimulation.modelIdentifier,
                                instanceName=instance_name)
-        self.slave.instantiate(loggingOn=logging_on, callbacks=self._callbacks)
+        self.slave.instantiate(loggingOn=logging_on, callbacks=self._callbacks.functions)
 
     def _record(self, env, instance_name, status, category, message):
         self.messages.append((status, (category or b"").decode(), message.decode()))
@@ -409,15 +403,15 @@ def check_simulate(subject: Subject) -> Result:
     stop = float(subject.md.defaultExperiment.stopTime)
     if subject.stop_time is not None:
         stop = start + step * max(1, round((subject.stop_time - start) / step))
-    messages: List[str] = []
-
-    def record(env, instance, status, category, message):
-        if status >= 2:
-            messages.append(message.decode(errors="replace"))
+    fmu = subject.instance("simulate")
     try:
-        result = simulate_fmu(str(subject.path), stop_time=stop, logger=record)
+        result = simulate_fmu(str(fmu.unzip_dir), stop_time=stop, model_description=subject.md,
+                              fmu_instance=fmu.slave, terminate=False)
     except Exception as error:
+        fmu.slave.freeInstance()
+        messages = [text for status, _, text in fmu.messages if status >= 2]
         raise CheckFailed(f"{error}" + (f"; the FMU logged: {' | '.join(messages[-3:])}" if messages else ""))
+    fmu.close()
     names = [v.name for v in real_outputs(subject.md)]
     values = np.array([result[name] for name in names], dtype=float) if names else np.zeros((0, 1))
     if not math.isclose(float(result["time"][-1]), stop, rel_tol=1e-9, abs_tol=1e-12):
