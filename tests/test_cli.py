@@ -87,7 +87,8 @@ def test_wrong_names_and_values(fmus, tmp_path):
     assert_one_line_error(flexarm(fmus, tmp_path, "--set", "plant.m_p"), "NAME=VALUE")
     assert_one_line_error(flexarm(fmus, tmp_path, "--record", "plant.tip_z"), "has no variable 'tip_z'")
     assert_one_line_error(flexarm(fmus, tmp_path, "--step", "3e-3"), "whole number of steps")
-    assert_one_line_error(flexarm(fmus, tmp_path, "--engine", "monolithic"), "monolithic engine")
+    assert_one_line_error(flexarm(fmus, tmp_path, "--engine", "monolithic", "--step-control"),
+                          "co-simulation engine only")
     assert not (tmp_path / "results.csv").exists()
 
 
