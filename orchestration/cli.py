@@ -1,4 +1,4 @@
-"""The ``flexarm`` command: build the FMUs, run the paper's cases.
+"""The ``flexarm`` command: build the FMUs, run the paper's cases or SSP packages.
 
 Exit codes: 0 the run completed or diverged (divergence is a result); 1 an FMU failed during the
 run (the results up to the failure are written); 2 the run could not start (missing or corrupt
@@ -16,7 +16,7 @@ from typing import List, Optional
 
 from .build import BuildError, build_fmus
 from .master import FAILED, INTERRUPTED, MASTERS
-from .runner import METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario
+from .runner import METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario, run_ssp
 from .scenarios import (CASES, CONTROLLER_MODELS, DEFAULT_MASTER, DEFAULT_OUTPUT_INTERVAL, DEFAULT_STEP,
                         DEFAULT_STOP_TIME, ENGINES, make_scenario)
 from .step_control import DEFAULT_RTOL
@@ -62,15 +62,18 @@ def _parser(command: Optional[str] = None) -> argparse.ArgumentParser:
     build = commands.add_parser("build", help="build the FMUs")
     build.add_argument("--out", type=Path, default=Path("build/fmus"), help="output directory (default build/fmus)")
 
-    run = commands.add_parser("run", help="run one of the paper's cases", epilog=CSV_HELP,
+    run = commands.add_parser("run", help="run one of the paper's cases, or an SSP package", epilog=CSV_HELP,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-    run.add_argument("--case", type=int, choices=sorted(CASES), required=True,
-                     help="1: no payload, damping 0.2; 2: payload, damping 0.6")
-    run.add_argument("--controller", choices=sorted(CONTROLLER_MODELS), required=True,
-                     help="proposed: eq. (8); lewis: extended Lewis controller, eq. (11)")
+    run.add_argument("--case", type=int, choices=sorted(CASES),
+                     help="1: no payload, damping 0.2; 2: payload, damping 0.6 (needed unless --ssp)")
+    run.add_argument("--controller", choices=sorted(CONTROLLER_MODELS),
+                     help="proposed: eq. (8); lewis: extended Lewis controller, eq. (11) (needed unless --ssp)")
+    run.add_argument("--ssp", type=Path, metavar="FILE.ssp",
+                     help="run the system of an SSP 1.0 package (e.g. from flexarm export-ssp) instead of a case; "
+                          "stop time, step, master and output interval not given are the package's")
     run.add_argument("--alpha", type=float, help="output redefinition factor (default 1)")
-    run.add_argument("--stop-time", type=float, default=DEFAULT_STOP_TIME, help=f"s (default {DEFAULT_STOP_TIME:g})")
-    run.add_argument("--step", type=float, default=DEFAULT_STEP, help=f"communication step, s (default {DEFAULT_STEP:g})")
+    run.add_argument("--stop-time", type=float, help=f"s (default {DEFAULT_STOP_TIME:g})")
+    run.add_argument("--step", type=float, help=f"communication step, s (default {DEFAULT_STEP:g})")
     run.add_argument("--output-interval", type=float,
                      help=f"time between written rows, a whole number of steps (default {DEFAULT_OUTPUT_INTERVAL:g} "
                           f"s when it is one, else every step)")
@@ -78,7 +81,7 @@ def _parser(command: Optional[str] = None) -> argparse.ArgumentParser:
                      help=f"vary the communication step, --step the largest: halve it when an FMU discards a "
                           f"step or a step-doubling comparison of the plant's outputs exceeds RTOL (default "
                           f"{DEFAULT_RTOL:g}), double it again when safe")
-    run.add_argument("--master", choices=MASTERS, default=DEFAULT_MASTER, help=f"(default {DEFAULT_MASTER})")
+    run.add_argument("--master", choices=MASTERS, help=f"(default {DEFAULT_MASTER})")
     run.add_argument("--engine", choices=ENGINES, default="cosim", help="(default cosim)")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                      help="start value of a parameter, e.g. plant.m_p=0.02 (repeatable)")
@@ -110,18 +113,42 @@ def _overrides(items: List[str]):
 
 
 def _run(args) -> int:
-    scenario = make_scenario(args.case, args.controller, args.alpha, stop_time=args.stop_time, step=args.step,
-                             output_interval=args.output_interval, master=args.master, engine=args.engine,
-                             overrides=_overrides(args.overrides), record=tuple(args.record),
-                             step_tolerance=args.step_control)
-    fmus = find_fmus(args.fmus)
-    metrics = run_scenario(scenario, args.out, fmus=fmus, quiet=args.quiet)
+    if args.ssp is not None:
+        label, metrics = _run_package(args)
+    else:
+        label, metrics = _run_case(args)
     for warning in metrics["warnings"][:MAX_WARNINGS_SHOWN]:
         print(f"flexarm: warning: {warning}", file=sys.stderr)
-    summary = f"{scenario.name}: {metrics['status']} at t={metrics['t_end']:g} s"
+    summary = f"{label}: {metrics['status']} at t={metrics['t_end']:g} s"
     print(summary + (f": {metrics['message']}" if metrics["message"] else ""))
     print(f"wrote {args.out / RESULTS_CSV} and {args.out / METRICS_JSON}")
     return {FAILED: EXIT_FAILED, INTERRUPTED: EXIT_INTERRUPTED}.get(metrics["status"], EXIT_OK)
+
+
+def _run_case(args):
+    if args.case is None or args.controller is None:
+        raise ConfigurationError("give --case and --controller, or --ssp FILE.ssp")
+    given = dict(stop_time=args.stop_time, step=args.step, master=args.master)
+    scenario = make_scenario(args.case, args.controller, args.alpha, output_interval=args.output_interval,
+                             engine=args.engine, overrides=_overrides(args.overrides), record=tuple(args.record),
+                             step_tolerance=args.step_control,
+                             **{name: value for name, value in given.items() if value is not None})
+    return scenario.name, run_scenario(scenario, args.out, fmus=find_fmus(args.fmus), quiet=args.quiet)
+
+
+def _run_package(args):
+    not_applying = [option for option, value in (("--case", args.case), ("--controller", args.controller),
+                                                 ("--alpha", args.alpha), ("--fmus", args.fmus))
+                    if value is not None]
+    if args.engine != "cosim":
+        not_applying.append("--engine")
+    if not_applying:
+        raise ConfigurationError(f"--ssp runs the package's FMUs and start values with the co-simulation master; "
+                                 f"{', '.join(not_applying)} cannot be used with it (change start values with --set)")
+    metrics = run_ssp(args.ssp, args.out, stop_time=args.stop_time, step=args.step, master_name=args.master,
+                      output_interval=args.output_interval, step_tolerance=args.step_control,
+                      overrides=_overrides(args.overrides), record=args.record, quiet=args.quiet)
+    return args.ssp.stem, metrics
 
 
 def _build(args) -> int:

@@ -2,7 +2,8 @@
 
 `run_scenario` is the library entry point used by the CLI and by anything running several
 scenarios (it takes and returns plain values, so it can run in a process pool; give such callers
-the FMU files explicitly so workers do not build them concurrently).
+the FMU files explicitly so workers do not build them concurrently). `run_ssp` runs the system of
+an SSP package the same way and writes the same files.
 
 Engines. An engine is a function ``engine(scenario, fmus, sink, progress, stop) -> Outcome``
 (`master.Outcome`): it calls ``sink.begin(columns, constants)`` once, then ``sink.row(time,
@@ -21,16 +22,17 @@ import os
 import tempfile
 import time
 from pathlib import Path
-from typing import Callable, Dict, Mapping, Optional, Sequence
+from typing import Callable, Dict, Mapping, Optional, Sequence, Tuple
 
 from . import master
 from .master import Outcome, StopRequest
 from .metrics import LIMIT_NAME, LoopMetrics
 from .progress import progress_for
 from .recorder import CsvRecorder
-from .scenarios import PLANT, Scenario
+from .scenarios import (DEFAULT_MASTER, DEFAULT_STEP, DEFAULT_STOP_TIME, PLANT, Scenario,
+                        default_output_interval)
 from .step_control import StepControl
-from .system import ConfigurationError, plan_system
+from .system import ConfigurationError, SystemSpec, VariableRef, plan_system
 
 RESULTS_CSV = "results.csv"
 METRICS_JSON = "metrics.json"
@@ -58,12 +60,22 @@ class ResultSink:
             self.recorder.close()
 
 
+def simulate_system(spec: SystemSpec, *, master_name: str, stop_time: float, step: float,
+                    output_interval: Optional[float], step_tolerance: Optional[float], sink, progress,
+                    stop: StopRequest) -> Outcome:
+    """Run `spec` with the co-simulation master: fixed steps, or with step_tolerance the step
+    control on the plant's outputs (on every output in a system without a plant instance)."""
+    plan = plan_system(spec)
+    compare = (PLANT,) if PLANT in spec.instances else ()
+    loop = None if step_tolerance is None else StepControl(rtol=step_tolerance, compare=compare)
+    return master.simulate(plan, master=master_name, stop_time=stop_time, step=step, output_interval=output_interval,
+                           sink=sink, progress=progress, stop=stop, loop=loop)
+
+
 def cosim_engine(scenario: Scenario, fmus: Mapping[str, Path], sink, progress, stop: StopRequest) -> Outcome:
-    plan = plan_system(scenario.system(fmus))
-    loop = None if scenario.step_tolerance is None else StepControl(rtol=scenario.step_tolerance, compare=(PLANT,))
-    return master.simulate(plan, master=scenario.master, stop_time=scenario.stop_time, step=scenario.step,
-                           output_interval=scenario.effective_output_interval(), sink=sink,
-                           progress=progress, stop=stop, loop=loop)
+    return simulate_system(scenario.system(fmus), master_name=scenario.master, stop_time=scenario.stop_time,
+                           step=scenario.step, output_interval=scenario.effective_output_interval(),
+                           step_tolerance=scenario.step_tolerance, sink=sink, progress=progress, stop=stop)
 
 
 def monolithic_engine(scenario: Scenario, fmus: Mapping[str, Path], sink, progress, stop: StopRequest) -> Outcome:
@@ -98,26 +110,77 @@ def run_scenario(scenario: Scenario, out_dir: Path, *, fmus: Optional[Mapping[st
     if scenario.engine not in ENGINES:
         raise ConfigurationError(f"unknown engine '{scenario.engine}' (choose from {', '.join(ENGINES)})")
     fmus = find_fmus(None) if fmus is None else fmus
+    values = scenario.values()
+    settings = {"case": scenario.case, "controller": scenario.controller, "alpha": _alpha(values),
+                "engine": scenario.engine, "master": scenario.master if scenario.engine == "cosim" else None,
+                "stop_time": scenario.stop_time, "step": scenario.step,
+                "output_interval": scenario.effective_output_interval() or scenario.step}
+    return _run_recorded(out_dir, scenario.name, 0.0, scenario.stop_time, quiet, settings, values,
+                         lambda sink, progress, stop: ENGINES[scenario.engine](scenario, fmus, sink, progress, stop))
+
+
+def run_ssp(ssp: Path, out_dir: Path, *, stop_time: Optional[float] = None, step: Optional[float] = None,
+            master_name: Optional[str] = None, output_interval: Optional[float] = None,
+            step_tolerance: Optional[float] = None, overrides: Sequence[Tuple[str, str]] = (),
+            record: Sequence[str] = (), quiet: bool = True) -> Dict[str, object]:
+    """Run the system of the SSP package `ssp` (`orchestration.ssp.read_ssp_system`) with the
+    co-simulation master, writing the files of `run_scenario`.
+
+    A setting not given is the package's (stop time of its DefaultExperiment, step, master and
+    output interval of its scenario annotation), else the default of a scenario. overrides:
+    (``instance.variable``, value text) pairs replacing or adding start values; record: extra
+    variables to record. The FMUs are extracted into a temporary directory removed after the run.
+    """
+    if importlib.util.find_spec(f"{__package__}.ssp") is None:
+        raise ConfigurationError("running SSP packages is not part of this installation")
+    ssp_format = importlib.import_module(f"{__package__}.ssp")
+    ssp = Path(ssp)
+    with tempfile.TemporaryDirectory(prefix="flexarm_ssp_") as unzip_dir:
+        system = ssp_format.read_ssp_system(ssp, Path(unzip_dir))
+        spec = system.spec
+        for name, value in overrides:
+            spec.values[VariableRef.parse(name)] = value
+        spec.record += [VariableRef.parse(name) for name in record]
+        spec.inquire.append(VariableRef.parse(LIMIT_NAME))
+        stop_time = _first_given(stop_time, system.stop_time, DEFAULT_STOP_TIME)
+        step = _first_given(step, system.step, DEFAULT_STEP)
+        master_name = _first_given(master_name, system.master, DEFAULT_MASTER)
+        output_interval = _first_given(output_interval, system.output_interval, default_output_interval(step))
+        stored = system.scenario
+        settings = {"ssp": ssp.name, "case": int(stored["case"]) if "case" in stored else None,
+                    "controller": stored.get("controller"), "alpha": _alpha(spec.values), "engine": "cosim",
+                    "master": master_name, "stop_time": stop_time, "step": step,
+                    "output_interval": output_interval or step}
+        return _run_recorded(out_dir, ssp.stem, spec.start_time, stop_time, quiet, settings, spec.values,
+                             lambda sink, progress, stop: simulate_system(
+                                 spec, master_name=master_name, stop_time=stop_time, step=step,
+                                 output_interval=output_interval, step_tolerance=step_tolerance,
+                                 sink=sink, progress=progress, stop=stop))
+
+
+def _first_given(*choices):
+    return next(choice for choice in choices if choice is not None)
+
+
+def _run_recorded(out_dir: Path, label: str, start_time: float, stop_time: float, quiet: bool,
+                  settings: Dict[str, object], values: Mapping[VariableRef, object],
+                  engine: Callable[..., Outcome]) -> Dict[str, object]:
+    """Run ``engine(sink, progress, stop)`` writing the results into `out_dir`; write and return the
+    metrics: `settings`, how the run ended, the loop metrics, the start values `values`, the inquired
+    constants and the warnings."""
     out_dir = Path(out_dir)
     sink = ResultSink(out_dir)
-    progress = progress_for(0.0, scenario.stop_time, scenario.name, quiet)
+    progress = progress_for(start_time, stop_time, label, quiet)
     stop = StopRequest()
     wall0 = time.perf_counter()
     try:
         with stop.on_sigint():
-            outcome = ENGINES[scenario.engine](scenario, fmus, sink, progress, stop)
+            outcome = engine(sink, progress, stop)
     finally:
         sink.close()
         progress.close()
     metrics = {
-        "case": scenario.case,
-        "controller": scenario.controller,
-        "alpha": _effective_alpha(scenario),
-        "engine": scenario.engine,
-        "master": scenario.master if scenario.engine == "cosim" else None,
-        "stop_time": scenario.stop_time,
-        "step": scenario.step,
-        "output_interval": scenario.effective_output_interval() or scenario.step,
+        **settings,
         "macro_steps": outcome.macro_steps,
         "wall_time_s": time.perf_counter() - wall0,
         "status": outcome.status,
@@ -126,7 +189,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, *, fmus: Optional[Mapping[st
         "deflection_ratio_limit": outcome.constants.get(LIMIT_NAME),
         **({} if outcome.step_control is None else {"step_control": outcome.step_control}),
         **(sink.metrics.result() if sink.metrics is not None else {}),
-        "parameters": {str(ref): value for ref, value in scenario.values().items()},
+        "parameters": {str(ref): value for ref, value in values.items()},
         "constants": outcome.constants,
         "warnings": outcome.warnings,
     }
@@ -134,10 +197,10 @@ def run_scenario(scenario: Scenario, out_dir: Path, *, fmus: Optional[Mapping[st
     return metrics
 
 
-def _effective_alpha(scenario: Scenario) -> float:
-    """alpha as run: an override of plant.alpha wins over the scenario's alpha."""
-    values = {str(ref): value for ref, value in scenario.values().items()}
-    return float(values["plant.alpha"])
+def _alpha(values: Mapping[VariableRef, object]) -> Optional[float]:
+    """alpha as run: the start value of plant.alpha (an override wins over the scenario's alpha)."""
+    value = values.get(VariableRef(PLANT, "alpha"))
+    return None if value is None else float(value)
 
 
 def write_json(path: Path, data: Dict[str, object]) -> None:

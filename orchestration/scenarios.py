@@ -90,13 +90,7 @@ class Scenario:
         return f"case{self.case}_{self.controller}_alpha{self.alpha:g}"
 
     def effective_output_interval(self) -> Optional[float]:
-        if self.output_interval is not None:
-            return self.output_interval
-        if not (math.isfinite(self.step) and self.step > 0):
-            return None      # the master rejects the step itself
-        every = round(DEFAULT_OUTPUT_INTERVAL / self.step)
-        return DEFAULT_OUTPUT_INTERVAL if every >= 1 and abs(every * self.step - DEFAULT_OUTPUT_INTERVAL) \
-            <= 1e-9 * DEFAULT_OUTPUT_INTERVAL else None
+        return default_output_interval(self.step) if self.output_interval is None else self.output_interval
 
     def values(self) -> Dict[VariableRef, str]:
         """Start values: the case's plant parameters and alpha, then the overrides."""
@@ -122,6 +116,15 @@ class Scenario:
             record_outputs_of=[PLANT],
             inquire=[VariableRef(PLANT, "deflection_ratio_limit")],
         )
+
+
+def default_output_interval(step: float) -> Optional[float]:
+    """DEFAULT_OUTPUT_INTERVAL when it is a whole number of steps, else None (every step is written)."""
+    if not (math.isfinite(step) and step > 0):
+        return None      # the master rejects the step itself
+    every = round(DEFAULT_OUTPUT_INTERVAL / step)
+    return DEFAULT_OUTPUT_INTERVAL if every >= 1 and abs(every * step - DEFAULT_OUTPUT_INTERVAL) \
+        <= 1e-9 * DEFAULT_OUTPUT_INTERVAL else None
 
 
 def loop_connections() -> List[Connection]:

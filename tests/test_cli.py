@@ -111,6 +111,37 @@ def test_divergence_is_a_result(fmus, tmp_path):
     assert read_csv(tmp_path / "results.csv")["time"][-1] == 0.5
 
 
+def test_ssp_package_runs_like_its_case(fmus, tmp_path, capsys):
+    """flexarm export-ssp, then flexarm run --ssp with the package's settings: the same results.csv,
+    byte for byte, and the same metrics as flexarm run of the case; options given win."""
+    from orchestration import cli
+    ssp, case = tmp_path / "case2.ssp", ["--case", "2", "--controller", "proposed", "--alpha", "0.8"]
+    settings = ["--stop-time", "0.05", "--step", "1e-3"]
+    assert cli.main(["export-ssp", *case, *settings, "--fmus", str(fmus), "--out", str(ssp)]) == 0
+    assert cli.main(["run", "--ssp", str(ssp), "--quiet", "--out", str(tmp_path / "package")]) == 0
+    assert cli.main(["run", *case, *settings, "--fmus", str(fmus), "--quiet", "--out", str(tmp_path / "case")]) == 0
+    assert (tmp_path / "package" / "results.csv").read_bytes() == (tmp_path / "case" / "results.csv").read_bytes()
+    from_package, direct = (json.loads((tmp_path / run / "metrics.json").read_text()) for run in ("package", "case"))
+    assert from_package.pop("ssp") == "case2.ssp" and from_package.pop("wall_time_s") > 0
+    del direct["wall_time_s"]
+    assert from_package == direct and direct["stop_time"] == 0.05 and direct["case"] == 2
+
+    out = tmp_path / "changed"
+    assert cli.main(["run", "--ssp", str(ssp), "--stop-time", "0.02", "--master", "jacobi",
+                     "--set", "plant.damping=0.3", "--quiet", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert (metrics["stop_time"], metrics["master"], metrics["parameters"]["plant.damping"]) == (0.02, "jacobi", "0.3")
+    assert read_csv(out / "results.csv")["time"][-1] == 0.02
+    capsys.readouterr()
+
+    for argv, fragment in ((["run", "--out", str(tmp_path / "x")], "or --ssp"),
+                           (["run", "--ssp", str(ssp), "--case", "1", "--out", str(tmp_path / "x")], "--case cannot")):
+        assert cli.main(argv) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("flexarm: error: ") and fragment in lines[0]
+    assert not (tmp_path / "x").exists()
+
+
 def test_ctrl_c_keeps_what_was_computed(fmus, tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     command = _command(fmus, tmp_path, "--stop-time", "1000")
