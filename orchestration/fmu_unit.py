@@ -1,27 +1,25 @@
 """One FMI 2.0 co-simulation FMU instance, loaded with fmpy.
 
 `FmuUnit` extracts the FMU, loads its binary, instantiates it with logging on and a logger
-callback that keeps the instance's own log lines (a fault message quotes them), applies start
+callback that keeps the instance's own log lines (a fault message quotes them; routed by
+`fmu_log_callbacks`, so several instances in one process each get their own), applies start
 values, runs the initialization and frees everything again. The step loop in `master` does not
 go through this class: it takes the instance's fmpy functions and ctypes buffers once
 (`io_functions`) and calls them directly.
 """
 from __future__ import annotations
 
-import ctypes
 import shutil
 from collections import deque
 from pathlib import Path
 from typing import Any, Deque, List, Optional, Sequence, Tuple
 
 import fmpy
-from fmpy import calloc, free
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Discard, fmi2Error,
-                       fmi2Fatal, fmi2Warning)
-from fmpy.logging import addLoggerProxy
+from fmpy.fmi2 import FMU2Slave, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Warning
 from fmpy.model_description import ModelDescription, ModelVariable
+
+from .fmu_log_callbacks import InstanceCallbacks
 
 STATUS_NAMES = ("ok", "warning", "discard", "error", "fatal", "pending")
 
@@ -65,7 +63,7 @@ class FmuUnit:
         self.fmu: Optional[FMU2Slave] = None
         self.last_status = 0
         self._unzip_dir: Optional[str] = None
-        self._callbacks: Optional[fmi2CallbackFunctions] = None
+        self._callbacks: Optional[InstanceCallbacks] = None
         self._initialized = False
 
     # -- log ---------------------------------------------------------------------------------
@@ -92,13 +90,8 @@ class FmuUnit:
         self._unzip_dir = fmpy.extract(self.path)
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzip_dir,
                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.name)
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(self._on_log)
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(ctypes.byref(callbacks))   # formats printf-style messages before Python sees them
-        self._callbacks = callbacks               # must outlive the instance
-        self.fmu.instantiate(callbacks=callbacks, loggingOn=True)
+        self._callbacks = InstanceCallbacks(self._on_log)   # must outlive the instance
+        self.fmu.instantiate(callbacks=self._callbacks.functions, loggingOn=True)
 
     def set_values(self, values: Sequence[Tuple[ModelVariable, Any]]) -> None:
         """Set start values, each with the setter of its FMI type."""

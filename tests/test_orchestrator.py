@@ -200,8 +200,13 @@ def test_discard_is_a_divergence_with_rows_kept(fakes):
     assert sink.times[-2:] == [0.5, 0.506]
 
 
-def test_fault_stops_the_run_and_quotes_the_fmu_log(fakes):
+@pytest.mark.parametrize("plant_first", [False, True])
+def test_fault_stops_the_run_and_quotes_the_fmu_log(fakes, plant_first):
+    """The message quotes the failing instance's own log, also when other instances were
+    instantiated after it (their loggers must not receive its messages)."""
     spec = loop_spec(fakes, values={VariableRef("plant", "fail_time"): "0.3"})
+    if plant_first:
+        spec.instances = {PLANT: spec.instances[PLANT], **spec.instances}
     outcome, sink = simulate(spec, "jacobi", 1e-3, stop_time=1.0)
     assert outcome.status == master.FAILED and outcome.t_end == 0.3 and sink.times[-1] == 0.3
     assert outcome.message.startswith("plant returned fmi2Error from fmi2DoStep at t=0.3 s")
