@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
-from .divergence import ARM
+from .divergence import ARM, COSIMULATION
 from .figures import FIGURES
 from .master import COMPLETED, DIVERGED
 from .metrics import TAIL_FRACTION
@@ -254,10 +254,12 @@ def _unfinished_section(entries: Sequence[Entry]) -> List[str]:
             lines.append("  - Not examined (the batch was interrupted first).")
         rhp = _zeros_text(e)
         if rhp != "none":
+            here = (" Here the evidence points to the coupling instead."
+                    if evidence and evidence["classification"] == COSIMULATION else "")
             lines.append(f"  - At alpha = {e['alpha']:g} the output is non-minimum phase at the start state "
                          f"(right-half-plane zeros at s = {rhp} 1/s), a property of the arm and its output "
                          "whatever the coupling: a controller that forces this output onto y_d can drive its "
-                         "unstable zero dynamics without bound.")
+                         f"unstable zero dynamics without bound.{here}")
         else:
             lines.append(f"  - At alpha = {e['alpha']:g} the linearised output has no right-half-plane zero at the "
                          "start state.")
