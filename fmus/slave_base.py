@@ -365,7 +365,13 @@ class FlexarmSlave(Fmi2Slave):
         return self._contained(call, lambda: False)
 
     def terminate(self):
-        self.state = TERMINATED
+        """fmi2Terminate; a second call is an error (the FMI 2.0 state machine does not allow
+        fmi2Terminate in state terminated; fmi2Reset leaves that state)."""
+        def call():
+            if self.state == TERMINATED:
+                self.reject("fmi2Terminate is not allowed in state terminated (it was already called)")
+            self.state = TERMINATED
+        return self._contained(call, lambda: None)
 
     # ------------------------------------------------------------------ FMU state
     def internal_state(self) -> Dict[str, Any]:

@@ -361,3 +361,19 @@ def test_debug_logging_categories_filter_messages(demo_fmu, tmp_path):
     fmu.initialize()
     assert any(status == 0 and "corner frequency" in text for status, _, text in fmu.messages)
     fmu.close()
+
+
+def test_second_terminate_is_an_error(demo):
+    _initialized(demo).terminate()
+    with pytest.raises(FmuInputError, match="fmi2Terminate is not allowed in state terminated"):
+        demo.terminate()
+
+
+def test_second_terminate_is_fmi2_error_through_the_binary(demo_fmu, tmp_path):
+    fmu = FmpyInstance(demo_fmu, tmp_path)
+    fmu.initialize()
+    fmu.slave.terminate()
+    assert status_of(fmu.slave.terminate) == FMI_ERROR
+    assert any(status == FMI_ERROR and "fmi2Terminate" in text for status, _, text in fmu.messages)
+    fmu.slave.reset()
+    fmu.close()
