@@ -41,7 +41,7 @@ import re
 import uuid
 from abc import abstractmethod
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 from xml.etree.ElementTree import Element, SubElement, tostring
 
 import numpy as np
@@ -84,6 +84,9 @@ _FMI_TYPES = {float: "Real", int: "Integer", bool: "Boolean", str: "String"}
 
 #: Version tag of the serialized FMU state; a state of another format or model is refused.
 STATE_FORMAT = "flexarm-fmu-state/1"
+
+#: Access plans an instance keeps per operation and type (hosts reuse a few value-reference lists).
+PLAN_CACHE_SIZE = 64
 
 #: Relative and absolute tolerance of the communication point check in `do_step`.
 TIME_RTOL = 1e-9
@@ -128,7 +131,8 @@ def base_unit_exponents(unit: str) -> Dict[str, int]:
 
 @dataclass(frozen=True)
 class ScalarVariableSpec:
-    """One FMI scalar variable: element `index` of the declared array `base`."""
+    """One FMI scalar variable: element `index` of the declared array `base`, at position `flat` of the
+    flattened (C-order) array, or the scalar attribute `base` (`index` () and `flat` None)."""
 
     name: str
     base: str
@@ -142,6 +146,7 @@ class ScalarVariableSpec:
     description: str
     depends_on: Tuple[str, ...]
     getter: Optional[Callable[[Tuple[int, ...]], Any]]
+    flat: Optional[int]
 
     @property
     def fmi_type(self) -> str:
@@ -192,6 +197,8 @@ class FlexarmSlave(Fmi2Slave):
         self.author, self.license, self.version = AUTHOR, LICENSE, PACKAGE_VERSION
         self._inside_fmu_binary = "logger" in kwargs
         self._scalars: List[ScalarVariableSpec] = []
+        self._read_plans: Dict[type, Dict[tuple, Any]] = {kind: {} for kind in _FMI_TYPES}
+        self._write_plans: Dict[type, Dict[tuple, Any]] = {kind: {} for kind in _FMI_TYPES}
         self._declared: Dict[str, str] = {}
         self._warned: set = set()
         self.state = INSTANTIATED
@@ -240,7 +247,7 @@ class FlexarmSlave(Fmi2Slave):
         initial_values = np.broadcast_to(np.asarray(0 if start is None else start, dtype=dtype), shape)
         self._declared[name] = causality
         new_scalars = []
-        for index in itertools.product(*(range(n) for n in shape)):
+        for flat, index in enumerate(itertools.product(*(range(n) for n in shape))):
             try:
                 text = description.format(**dict(zip("ijk", (i + 1 for i in index))))
             except (KeyError, IndexError) as error:
@@ -248,7 +255,8 @@ class FlexarmSlave(Fmi2Slave):
             spec = ScalarVariableSpec(
                 name=_structured_name(name, index), base=name, index=index, causality=causality,
                 variability=variability, kind=kind, unit=unit, minimum=min, maximum=max,
-                description=text, depends_on=tuple(depends_on), getter=getter)
+                description=text, depends_on=tuple(depends_on), getter=getter,
+                flat=flat if shape else None)
             if start is not None:
                 problem = self._problem(spec, initial_values[index])
                 if problem:
@@ -453,12 +461,6 @@ class FlexarmSlave(Fmi2Slave):
             self.reject(f"value reference {vr} ({spec.name}) is a {spec.fmi_type}, not a {_FMI_TYPES[kind]}")
         return spec
 
-    def _read(self, spec: ScalarVariableSpec) -> Any:
-        if spec.getter is not None:
-            return spec.kind(spec.getter(spec.index))
-        value = getattr(self, spec.base)
-        return spec.kind(value[spec.index] if spec.index else value)
-
     def _problem(self, spec: ScalarVariableSpec, value: Any) -> Optional[str]:
         """Why `value` is not a legal value of `spec`, or None."""
         if spec.kind is bool:
@@ -476,36 +478,73 @@ class FlexarmSlave(Fmi2Slave):
             return f"{value!r} is outside [{spec.minimum}, {spec.maximum}]"
         return None
 
-    def _check_settable(self, spec: ScalarVariableSpec) -> None:
-        if spec.causality not in ("parameter", "input"):
-            self.reject(f"{spec.name} is a {spec.causality} and cannot be set")
-        if self.state == TERMINATED:
-            self.reject(f"{spec.name} cannot be set after fmi2Terminate")
-        if spec.causality == "parameter" and spec.variability == "fixed" and self.state == STEPPING:
-            self.reject(f"{spec.name} is a fixed parameter and cannot be changed after initialization")
+    def _plan(self, cache: Dict[tuple, Any], vrs: Sequence[int], kind: type, build: Callable) -> Any:
+        """The access plan of `vrs` from `cache`, built (and checked) by `build` on first use."""
+        key = tuple(vrs)
+        plan = cache.get(key)
+        if plan is None:
+            plan = build(key, kind)
+            if len(cache) >= PLAN_CACHE_SIZE:
+                cache.clear()
+            cache[key] = plan
+        return plan
+
+    def _read_plan(self, vrs: Sequence[int], kind: type) -> Callable[["FlexarmSlave"], List[Any]]:
+        """A function returning the values of `vrs` from a slave: one array operation per run of
+        elements of one declared variable (see `_reader`)."""
+        specs = [self._spec(vr, kind) for vr in vrs]
+        readers = [_reader(run, kind, sum(spec.base == run[0].base for spec in self._scalars))
+                   for _, run in _runs(specs)]
+        if len(readers) == 1:
+            return readers[0]
+
+        def read(slave):
+            values = []
+            for reader in readers:
+                values += reader(slave)
+            return values
+        return read
+
+    def _write_plan(self, vrs: Sequence[int], kind: type) -> "_WritePlan":
+        """What setting `vrs` needs: the checks that do not depend on the values or the state
+        done now, bounds and the first fixed parameter for the others, and the writers."""
+        specs = tuple(self._spec(vr, kind) for vr in vrs)
+        for spec in specs:
+            if spec.causality not in ("parameter", "input"):
+                self.reject(f"{spec.name} is a {spec.causality} and cannot be set")
+        fixed = next((spec for spec in specs if spec.causality == "parameter" and spec.variability == "fixed"),
+                     None)
+        return _WritePlan(
+            specs=specs, fixed=fixed,
+            lows=tuple(-math.inf if spec.minimum is None else float(spec.minimum) for spec in specs),
+            highs=tuple(math.inf if spec.maximum is None else float(spec.maximum) for spec in specs),
+            writers=tuple(_writer(run, start, kind) for start, run in _runs(list(specs))))
 
     def _get(self, vrs: List[int], kind: type) -> List[Any]:
         def call():
-            specs = [self._spec(vr, kind) for vr in vrs]
+            read = self._plan(self._read_plans[kind], vrs, kind, self._read_plan)
             if self.state == INITIALIZATION:
                 self._compute_initial_values()
-            return [self._read(spec) for spec in specs]
+            return read(self)
         return self._contained(call, lambda: [kind(0)] * len(vrs))
 
     def _set(self, vrs: List[int], values: List[Any], kind: type) -> None:
         """Validate every value first, then assign them all, so a rejected call changes nothing."""
         def call():
-            specs = [self._spec(vr, kind) for vr in vrs]
-            for spec, value in zip(specs, values):
-                self._check_settable(spec)
-                problem = self._problem(spec, value)
-                if problem:
-                    self.reject(f"{spec.name} = {value!r} rejected: {problem}")
-            for spec, value in zip(specs, values):
-                if spec.index:
-                    getattr(self, spec.base)[spec.index] = value
-                else:
-                    setattr(self, spec.base, kind(value))
+            plan = self._plan(self._write_plans[kind], vrs, kind, self._write_plan)
+            if len(values) != len(plan.specs):
+                self.reject(f"{len(values)} values given for {len(plan.specs)} value references")
+            if plan.specs and self.state == TERMINATED:
+                self.reject(f"{plan.specs[0].name} cannot be set after fmi2Terminate")
+            if plan.fixed is not None and self.state == STEPPING:
+                self.reject(f"{plan.fixed.name} is a fixed parameter and cannot be changed after initialization")
+            if kind is not float or not _finite_within(values, plan.lows, plan.highs):
+                for spec, value in zip(plan.specs, values):
+                    problem = self._problem(spec, value)
+                    if problem:
+                        self.reject(f"{spec.name} = {value!r} rejected: {problem}")
+            for write in plan.writers:
+                write(self, values)
             self._initial_values_current = False
         return self._contained(call, lambda: None)
 
@@ -605,7 +644,7 @@ class FlexarmSlave(Fmi2Slave):
             if spec.maximum is not None:
                 typed["max"] = _format_value(spec.kind(spec.maximum))
             if spec.has_start:
-                typed["start"] = _format_value(self._read(spec))
+                typed["start"] = _format_value(self._read_plan([vr], spec.kind)(self)[0])
             SubElement(variable, spec.fmi_type, typed)
         return node
 
@@ -634,6 +673,93 @@ class FlexarmSlave(Fmi2Slave):
             for index in initial:
                 SubElement(initial_node, "Unknown", dict(index=str(index)))
         return node
+
+
+# ---------------------------------------------------------------------- access plans of get / set
+# fmi2Get*/fmi2Set* are called with the same value-reference lists at every communication step, so
+# each list is translated once into a plan: runs of consecutive elements of one declared variable,
+# each read or written by one numpy operation on the variable's array.
+
+def _runs(specs: Sequence[ScalarVariableSpec]) -> List[Tuple[int, List[ScalarVariableSpec]]]:
+    """`specs` split into runs of consecutive entries of one declared variable, as (position of the
+    run in `specs`, run)."""
+    runs: List[Tuple[int, List[ScalarVariableSpec]]] = []
+    for position, spec in enumerate(specs):
+        if runs and runs[-1][1][0].base == spec.base:
+            runs[-1][1].append(spec)
+        else:
+            runs.append((position, [spec]))
+    return runs
+
+
+def _selector(flats: List[int]) -> Any:
+    """Positions in a flattened array as a slice when they are ascending and consecutive, else an
+    index array."""
+    if flats == list(range(flats[0], flats[0] + len(flats))):
+        return slice(flats[0], flats[0] + len(flats))
+    return np.array(flats)
+
+
+def _reader(run: List[ScalarVariableSpec], kind: type, size: int) -> Callable[[Any], List[Any]]:
+    """A function returning the values of `run` (elements of one declared variable of `size`
+    elements) from a slave, as Python numbers of `kind`."""
+    first = run[0]
+    base, getter = first.base, first.getter
+    if getter is not None:
+        indices = [spec.index for spec in run]
+        return lambda slave: [kind(getter(index)) for index in indices]
+    if first.flat is None:
+        count = len(run)
+        return lambda slave: [kind(getattr(slave, base))] * count
+    flats = [spec.flat for spec in run]
+    vector = len(first.index) == 1
+    if flats == list(range(size)):
+        if vector:
+            return lambda slave: getattr(slave, base).tolist()
+        return lambda slave: getattr(slave, base).ravel().tolist()
+    select = _selector(flats)
+    if vector:
+        return lambda slave: getattr(slave, base)[select].tolist()
+    return lambda slave: getattr(slave, base).ravel()[select].tolist()
+
+
+def _writer(run: List[ScalarVariableSpec], start: int, kind: type) -> Callable[[Any, Sequence[Any]], None]:
+    """A function assigning ``values[start:start + len(run)]`` to `run` (elements of one declared
+    variable) of a slave, in place for arrays."""
+    first = run[0]
+    base, stop = first.base, start + len(run)
+    if first.flat is None:
+        return lambda slave, values: setattr(slave, base, kind(values[stop - 1]))
+    select = _selector([spec.flat for spec in run])
+    if len(first.index) == 1:
+        def write(slave, values):
+            getattr(slave, base)[select] = values[start:stop]
+    else:
+        def write(slave, values):
+            getattr(slave, base).flat[select] = values[start:stop]
+    return write
+
+
+class _WritePlan(NamedTuple):
+    """What setting one list of value references needs (see `FlexarmSlave._write_plan`)."""
+
+    specs: Tuple[ScalarVariableSpec, ...]
+    fixed: Optional[ScalarVariableSpec]
+    lows: Tuple[float, ...]
+    highs: Tuple[float, ...]
+    writers: Tuple[Callable[[Any, Sequence[Any]], None], ...]
+
+
+def _finite_within(values: Sequence[Any], lows: Sequence[float], highs: Sequence[float]) -> bool:
+    """Whether every value is a finite number inside its bounds: the quick test of Real values
+    (`FlexarmSlave._problem`, the complete one, also says why not)."""
+    try:
+        for value, low, high in zip(values, lows, highs):
+            if not low <= value <= high or value - value != 0.0:
+                return False
+    except TypeError:
+        return False
+    return True
 
 
 def _encode_state_value(value: Any) -> Any:

@@ -5,6 +5,7 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
 from pythonfmu.enums import Fmi2Status
@@ -243,6 +244,85 @@ def test_nothing_is_settable_after_terminate(demo):
     _initialized(demo).terminate()
     with pytest.raises(FmuInputError, match="after fmi2Terminate"):
         demo.set_real([demo.value_reference("u[1]")], [1.0])
+
+
+# ---------------------------------------------------------------- get / set access plans
+def _element(slave, spec):
+    """A variable's value read element by element, the way the access plans must agree with."""
+    if spec.getter is not None:
+        return spec.kind(spec.getter(spec.index))
+    value = getattr(slave, spec.base)
+    return spec.kind(value[spec.index] if spec.index else value)
+
+
+@pytest.mark.parametrize("order", ["declared", "reversed", "shuffled", "repeated"])
+def test_get_returns_each_requested_variable_in_request_order(demo, order):
+    _initialized(demo)
+    demo.set_real([demo.value_reference("u[1]"), demo.value_reference("u[2]")], [1.5, -2.5])
+    demo.do_step(0.0, 0.1)
+    demo.m = np.arange(4.0).reshape(2, 2).T      # a replaced, non-contiguous array is read as it is now
+    for kind, getter in ((float, demo.get_real), (int, demo.get_integer), (bool, demo.get_boolean)):
+        vrs = [vr for vr, spec in enumerate(demo.scalar_variables) if spec.kind is kind]
+        vrs = {"declared": vrs, "reversed": vrs[::-1], "shuffled": vrs[1::2] + vrs[::2],
+               "repeated": vrs + vrs[:2]}[order]
+        expected = [_element(demo, demo.scalar_variables[vr]) for vr in vrs]
+        for _ in range(2):                       # the second call uses the kept plan
+            values = getter(vrs)
+            assert values == expected and [type(v) for v in values] == [kind] * len(vrs)
+
+
+def test_set_writes_in_place_and_in_request_order(demo):
+    u = demo.u
+    names = ["u[2]", "u[1]", "gain", "u[2]"]
+    demo.set_real([demo.value_reference(n) for n in names], [3.0, 4.0, 2.5, 5.0])
+    assert demo.u is u and demo.u.tolist() == [4.0, 5.0] and demo.gain == 2.5 and type(demo.gain) is float
+    demo.set_integer([demo.value_reference("n_sub")], [3])
+    assert demo.n_sub == 3 and type(demo.n_sub) is int
+
+
+def test_set_into_a_matrix_and_a_partial_read():
+    class Matrix(_Bare):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.declare("k", "parameter", shape=(2, 3), unit="1", start=0.0, min=-1.0, max=1.0,
+                         description="Gain ({i},{j})")
+
+    slave = Matrix(instance_name="matrix")
+    vrs = [slave.value_reference(n) for n in ("k[2,3]", "k[1,2]", "k[1,3]")]
+    slave.set_real(vrs, [0.5, -0.5, 0.25])
+    assert slave.k.tolist() == [[0.0, -0.5, 0.25], [0.0, 0.0, 0.5]]
+    assert slave.get_real(vrs[1:]) == [-0.5, 0.25] and slave.get_real(vrs[::-1]) == [0.25, -0.5, 0.5]
+    with pytest.raises(FmuInputError, match="outside"):
+        slave.set_real(vrs, [0.5, 1.5, 0.0])
+    assert slave.k[0, 1] == -0.5
+
+
+@pytest.mark.parametrize("value, reason", [
+    (math.nan, "not finite"), (-math.inf, "not finite"), ("heavy", "not a number"), (None, "not a number"),
+    (100.5, "outside"), (-100.5, "outside"),
+])
+def test_every_bad_real_is_rejected_also_with_a_kept_plan(demo, value, reason):
+    vrs = [demo.value_reference("u[1]"), demo.value_reference("u[2]")]
+    demo.set_real(vrs, [1.0, 2.0])
+    with pytest.raises(FmuInputError, match=reason):
+        demo.set_real(vrs, [3.0, value])
+    assert demo.u.tolist() == [1.0, 2.0]
+
+
+def test_value_count_must_match(demo):
+    with pytest.raises(FmuInputError, match="1 values given for 2"):
+        demo.set_real([demo.value_reference("u[1]"), demo.value_reference("u[2]")], [1.0])
+
+
+def test_state_checks_apply_to_a_kept_plan(demo):
+    tau = [demo.value_reference("tau")]
+    demo.set_real(tau, [1.0])
+    _initialized(demo)
+    with pytest.raises(FmuInputError, match="fixed parameter"):
+        demo.set_real(tau, [1.0])
+    demo.terminate()
+    with pytest.raises(FmuInputError, match="after fmi2Terminate"):
+        demo.set_real([demo.value_reference("gain")], [1.0])
 
 
 # ---------------------------------------------------------------- modelDescription
