@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from .nn import N_INPUTS, N_JOINTS, WeightLayout
+from .nn import N_INPUTS, N_JOINTS, WeightLayout, sigmoid
 
 
 def _joint_vector(name, value):
@@ -106,7 +106,31 @@ class NNTuningLaw:
         return self.torque_and_derivative(z, e, e_dot, y_d, y_d_dot, y_d_ddot, torque=False)[1]
 
     def torque_and_derivative(self, z, e, e_dot, y_d, y_d_dot, y_d_ddot, torque=True, derivative=True):
-        """(tau, dz/dt) evaluated together, sharing the hidden layer; an entry not asked for is None.
+        """(tau, dz/dt) evaluated together, sharing the hidden layer; an entry not asked for is None."""
+        g, dz = self.network_and_derivative(z, e, e_dot, y_d, y_d_dot, y_d_ddot, derivative)
+        tau = None
+        if torque:
+            tau = self.limited(g + self.robust_torque(z, e, self.training_signal(e, e_dot)))
+        return tau, dz
+
+    def limited(self, tau):
+        """The torque after the limit |tau_i| <= tau_max (unchanged when tau_max = 0)."""
+        return np.clip(tau, -self.tau_max, self.tau_max) if self.tau_max > 0.0 else tau
+
+    def switching_gains(self):
+        """Gains k (2-vector) of a discontinuous torque term k_i sgn(e_i), or None when the torque is a
+        continuous function of the inputs. An integrator of the closed loop uses them to treat the
+        switching exactly (see ``ProposedLaw``)."""
+        return None
+
+    def feedback_gains(self, z):
+        """(K_d, Lambda), 2-vectors, when the torque at weights z has the linear part
+        K_d (e_dot + Lambda e) in the errors; None when it has no linear part in them."""
+        return None
+
+    def network_and_derivative(self, z, e, e_dot, y_d, y_d_dot, y_d_ddot, derivative=True):
+        """(g, dz/dt): the network output g = W^T sigma_hat(V^T x) (the torque without robust term and
+        limit) and the weight tuning ODE, which is None when not asked for.
 
         Written for small arrays: a handful of numpy calls on views of z, no matrix of sigma_hat'
         (its structure, zero first row over a diagonal, is applied elementwise).
@@ -116,14 +140,11 @@ class NNTuningLaw:
         W = z[:n_w].reshape(self.h + 1, N_JOINTS)
         V = z[n_w:].reshape(N_INPUTS, self.h)
         a = x @ V                                    # V^T x
-        s = 1.0 / (1.0 + np.exp(-a))                 # sigma(V^T x); sigma_hat = [1; s]
-        signal = self.training_signal(e, e_dot)
-        tau = dz = None
-        if torque:
-            tau = W[0] + s @ W[1:] + self.robust_torque(z, e, signal)    # W^T sigma_hat + robust
-            if self.tau_max > 0.0:
-                tau = np.clip(tau, -self.tau_max, self.tau_max)
+        s = sigmoid(a)                               # sigma(V^T x); sigma_hat = [1; s]
+        g = W[0] + s @ W[1:]                         # W^T sigma_hat
+        dz = None
         if derivative:
+            signal = self.training_signal(e, e_dot)
             ds = s * (1.0 - s)                       # diagonal of sigma_hat'
             signal_w = self.gamma_w * signal
             dz = np.empty(self.n_states)
@@ -136,7 +157,7 @@ class NNTuningLaw:
             if leak_w or leak_v:
                 dz[:n_w] -= leak_w * z[:n_w]
                 dz[n_w:] -= leak_v * z[n_w:]
-        return tau, dz
+        return g, dz
 
     def rate_bound(self, z, e, e_dot, y_d, y_d_dot, y_d_ddot):
         """Upper bound (1/s) of the spectral radius of the Jacobian d(dz/dt)/dz at z, inputs held.
@@ -151,7 +172,7 @@ class NNTuningLaw:
         x = self._nn_input(e, e_dot, y_d, y_d_dot, y_d_ddot)
         signal = self.training_signal(e, e_dot)
         a = x @ z[self._n_w:].reshape(N_INPUTS, self.h)
-        s = 1.0 / (1.0 + np.exp(-a))
+        s = sigmoid(a)
         d = s * (1.0 - s)
         d_prime = d * (1.0 - 2.0 * s)
         W1 = z[N_JOINTS:self._n_w].reshape(self.h, N_JOINTS)
@@ -191,6 +212,9 @@ class ProposedLaw(NNTuningLaw):
             return self.Kp * np.clip(e / self.phi, -1.0, 1.0)
         return self.Kp * np.sign(e)
 
+    def switching_gains(self):
+        return None if self.phi > 0.0 else self.Kp
+
     def leakage(self, signal):
         return 0.0, 0.0
 
@@ -222,6 +246,9 @@ class LewisLaw(NNTuningLaw):
 
     def robust_torque(self, z, e, signal):
         return (self.Kv + self.Kz * (math.sqrt(z @ z) + self.Zm)) * signal     # Kv r - v
+
+    def feedback_gains(self, z):
+        return self.Kv + self.Kz * (math.sqrt(z @ z) + self.Zm), self.Lambda
 
     def leakage(self, signal):
         norm_r = math.sqrt(signal @ signal)

@@ -29,8 +29,9 @@ def nn_input(e, e_dot, y_d, y_d_dot, y_d_ddot):
 
 
 def sigmoid(a):
-    """Activation function sigma(a) = 1 / (1 + exp(-a)) of section 2, elementwise."""
-    return 1.0 / (1.0 + np.exp(-a))
+    """Activation function sigma(a) = 1 / (1 + exp(-a)) of section 2, elementwise, evaluated as
+    (1 + tanh(a / 2)) / 2, which is the same function and cannot overflow for large |a|."""
+    return 0.5 + 0.5 * np.tanh(0.5 * a)
 
 
 def sigma_hat(s):

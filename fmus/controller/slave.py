@@ -58,6 +58,7 @@ class _NNControllerSlave(FlexarmSlave):
                      description="Frobenius norm of the input-to-hidden weights V")
         self.law = None
         self.weights = None
+        self._torque_key = self._torque = None
 
     def declare_gains(self):
         """Declare the controller's gain parameters."""
@@ -83,14 +84,21 @@ class _NNControllerSlave(FlexarmSlave):
                 self.y_d_ddot.copy())
 
     def _torque_at(self, index):
+        """Element of the torque for the current inputs and weights. Both elements are computed at
+        once and kept until an input or the weights change (a host reads them one by one)."""
         law, weights = self._law_and_weights()
-        return law.torque(weights, *self._controller_inputs())[index]
+        if self.law is None:                 # before initialization the parameters may still change
+            return law.torque(weights, *self._controller_inputs())[index]
+        key = np.concatenate((self.y, self.y_dot, self.y_d, self.y_d_dot, self.y_d_ddot, weights)).tobytes()
+        if key != self._torque_key:
+            self._torque_key, self._torque = key, law.torque(weights, *self._controller_inputs())
+        return self._torque[index]
 
     def _error_at(self, index):
         return self.y_d[index] - self.y[index]
 
     def on_initialize(self):
-        self.law = None     # built afresh: on_initialize runs again when parameters change in initialization
+        self.law = self._torque_key = None  # built afresh: on_initialize runs again when parameters change
         self.law, self.weights = self._law_and_weights()
         self.W_norm, self.V_norm = self.law.weight_norms(self.weights)
 
@@ -109,7 +117,7 @@ class _NNControllerSlave(FlexarmSlave):
         return {} if self.law is None else dict(weights=self.weights)
 
     def restore_internal_state(self, state):
-        self.law = None
+        self.law = self._torque_key = None
         if state:
             self.law, _ = self._law_and_weights()
             self.weights = np.array(state["weights"], dtype=float)
