@@ -23,6 +23,7 @@ from typing import Dict, Mapping, Optional
 
 import fmus
 import pythonfmu
+from fmus.c_compiler import find_c_compiler
 from fmus.plant import native_library
 from fmus.slave_base import PACKAGE_VERSION
 from pythonfmu.builder import FmuBuilder
@@ -84,11 +85,6 @@ def source_digest() -> str:
     return digest.hexdigest()
 
 
-def c_compiler() -> Optional[str]:
-    """The system C compiler ($CC, cc, gcc or clang), or None."""
-    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
-
-
 def _compile(what: str, compiler: str, arguments) -> None:
     command = [compiler, *map(str, arguments)]
     result = subprocess.run(command, capture_output=True, text=True)
@@ -100,7 +96,7 @@ def compile_loader(work_dir: Path) -> Optional[Path]:
     """Compile the loader library with the system C compiler; None (with a warning) if there is none."""
     if not sys.platform.startswith("linux"):
         return None
-    compiler = c_compiler()
+    compiler = find_c_compiler()
     if compiler is None:
         warnings.warn("no C compiler found: the FMUs keep pythonfmu's own binary, which C hosts without "
                       "Python cannot load and which reports input errors as fmi2OK")
@@ -113,7 +109,7 @@ def compile_loader(work_dir: Path) -> Optional[Path]:
 def compile_c_host(work_dir: Path) -> Optional[Path]:
     """Compile the C test host (`C_HOST_SOURCE`) into `work_dir`; None on other systems than Linux or
     without a C compiler."""
-    compiler = c_compiler()
+    compiler = find_c_compiler()
     if not sys.platform.startswith("linux") or compiler is None:
         return None
     output = Path(work_dir) / "fmi_host"

@@ -1,5 +1,7 @@
 """orchestration.build: archive layout, reproducibility, staleness, and the project's FMUs."""
 import re
+import shutil
+import sys
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -8,6 +10,8 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from fmpy_host import FmpyInstance
+from fmus.c_compiler import find_c_compiler
+from fmus.plant import native_library
 from orchestration import build
 from orchestration.build import BuildError, FMU_REGISTRY, build_fmu, build_fmus, compile_loader, ensure_fmus
 
@@ -109,3 +113,45 @@ def test_project_fmus_share_one_process(fmu_dir, tmp_path):
 def test_package_version_matches_the_distribution():
     pyproject = (TESTS_DIR.parent / "pyproject.toml").read_text()
     assert re.search(r'^version = "([^"]+)"', pyproject, re.MULTILINE).group(1) == build.PACKAGE_VERSION
+
+
+def test_source_digest_follows_the_c_sources(tmp_path, monkeypatch):
+    sources = tmp_path / "fmus"
+    shutil.copytree(build.FMUS_DIR, sources, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(build, "FMUS_DIR", sources)
+    digests = [build.source_digest()]
+    for c_source in ("plant/native/integrator.c", "plant/native/arm_terms.h", "loader/flexarm_loader.c"):
+        with open(sources / c_source, "a") as source:
+            source.write("\n/* changed */\n")
+        digests.append(build.source_digest())
+    assert len(set(digests)) == len(digests)
+
+
+def test_plant_fmu_runs_its_own_compiled_library(fmu_dir, tmp_path):
+    if find_c_compiler() is None:
+        pytest.skip("no C compiler: the plant runs its plain-Python twin")
+    package = build.package_name("FlexibleArm")
+    member = f"resources/{package}/plant/native/{native_library.LIBRARY_NAME}"
+    for model, fmu in fmu_dir.items():
+        with zipfile.ZipFile(fmu) as archive:
+            assert (member.replace(package, build.package_name(model)) in archive.namelist()) == \
+                (model == "FlexibleArm"), model
+            if model == "FlexibleArm":
+                assert archive.read(member).startswith(b"\x7fELF")
+    fmu = FmpyInstance(fmu_dir["FlexibleArm"], tmp_path)
+    fmu.initialize()
+    fmu.slave.doStep(0.0, 1e-3)
+    # the package copy is imported once per process, from the first extracted plant FMU
+    library = sys.modules[f"{package}.plant.native_library"].library()
+    assert library is not None and Path(library._name).as_posix().endswith(member)
+    fmu.close()
+
+
+def test_c_compiler_lookup(monkeypatch):
+    monkeypatch.setenv("CC", "my-cc")
+    assert find_c_compiler() == "my-cc"
+    monkeypatch.delenv("CC")
+    monkeypatch.setattr(shutil, "which", lambda name: f"/opt/bin/{name}" if name == "clang" else None)
+    assert find_c_compiler() == "/opt/bin/clang"
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    assert find_c_compiler() is None
