@@ -79,11 +79,12 @@ class FlexibleArm(FlexarmSlave):
         declare("tip_x", "output", unit="m", description="x coordinate of the tip of link 2")
         declare("tip_y", "output", unit="m", description="y coordinate of the tip of link 2")
         declare("deflection_ratio", "output", shape=(2,), unit="1", description="|d| / l of link {i}")
-        declare("energy", "output", unit="J", getter=lambda index: self.model.energy(self.x) if self.model else 0.0,
+        declare("energy", "output", unit="J", getter=self._energy_at,
                 description="Kinetic plus elastic energy of the arm")
         self.model = None
         self.integrator = None
         self.x = None
+        self._energy = None      # of the state x, computed when first read
 
     def _parameters(self):
         values = {name: tuple(float(v) for v in getattr(self, name)) for name, _, _ in _PER_LINK}
@@ -137,8 +138,14 @@ class FlexibleArm(FlexarmSlave):
                            "small-deflection model is no longer valid")
         return True
 
+    def _energy_at(self, index):
+        if self._energy is None and self.model is not None:
+            self._energy = self.model.energy(self.x)
+        return self._energy or 0.0
+
     def _publish(self, out):
         """Copy the outputs of a state (``out`` = model.outputs(x)) into the FMU variables."""
+        self._energy = None
         self.theta, self.theta_dot = out.theta, out.theta_dot
         self.delta, self.delta_dot = out.delta, out.delta_dot
         self.d, self.y, self.y_dot, self.y_tip = out.d, out.y, out.y_dot, out.y_tip
@@ -153,8 +160,9 @@ class FlexibleArm(FlexarmSlave):
 
     def restore_internal_state(self, state):
         if not state:
-            self.integrator = self.x = None
+            self.integrator = self.x = self._energy = None
             return
         self._make_model()
         self.x = np.array(state["x"], dtype=float)
+        self._energy = None
         self.integrator.control[:] = state["control"]    # in place: the C library holds its address
