@@ -449,7 +449,8 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--quick", action="store_true", help="short runs, one repeat (seconds, for CI)")
     parser.add_argument("--reproduce", action="store_true", help="also time `flexarm reproduce`")
     parser.add_argument("--long", action="store_true", help="also run the long runs: 1000 s of each paper "
-                        "scenario, energy of the free undamped arm over 1000 s (minutes)")
+                        "scenario, energy of the free undamped arm over 1000 s with the plant's default and with tight "
+                        "integrator tolerances (minutes)")
     parser.add_argument("--fmus", type=Path, help="directory of <model>.fmu files to use instead of building them")
     parser.set_defaults(handler=bench_command)
     return parser

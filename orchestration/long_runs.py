@@ -16,7 +16,14 @@ Energy. The arm with structural damping 0, no joint friction and no torque, star
 joints turning and the first mode of each link deflected, keeps its kinetic plus elastic energy.
 The relative drift max |E(t) - E(0)| / E(0) up to ENERGY_TIME (1000 s) is measured for the plain
 model (`ArmModel` with its integrator) and for the FMU (output ``energy``, communication step
-ENERGY_STEP), at the checkpoints.
+ENERGY_STEP), at the checkpoints, with two sets of integrator tolerances (ENERGY_TOLERANCES):
+
+* the plant's defaults (rtol 1e-4, atol 1e-7): the drift is a property of that default, the
+  L-stable ROS34PW2 damping what it does not resolve; the loss grows faster than linearly after
+  the first hundred seconds and reaches several percent over 1000 s;
+* tight ones (rtol 1e-8, atol 1e-11): the drift is smaller by about the ratio of the tolerances
+  and grows linearly in time, so the model itself conserves the energy and the loss at the
+  defaults is the integrator's.
 """
 from __future__ import annotations
 
@@ -49,6 +56,9 @@ WEIGHT_NORMS = ("W_norm", "V_norm")
 
 ENERGY_TIME = 1000.0
 ENERGY_STEP = 0.01
+#: Integrator tolerances of the energy check by name; None: the plant's defaults.
+ENERGY_TOLERANCES: Dict[str, Optional[Dict[str, float]]] = {"default": None,
+                                                              "tight": {"rtol": 1e-8, "atol": 1e-11}}
 #: The free arm's start: joint rates (rad/s) and the first modal coordinate of each link (m).
 FREE_THETA_DOT = (0.5, -0.3)
 FREE_DELTA_1 = (0.01, -0.01)
@@ -146,8 +156,10 @@ def _drift(energies: Sequence[float]) -> float:
     return max(abs(e - e0) for e in energies) / e0
 
 
-def model_energy_drift(duration: float = ENERGY_TIME) -> Dict[str, object]:
-    """Relative energy drift of the plain model (`ArmModel` and its integrator, default tolerances)."""
+def model_energy_drift(duration: float = ENERGY_TIME,
+                       tolerances: Optional[Dict[str, float]] = None) -> Dict[str, object]:
+    """Relative energy drift of the plain model (`ArmModel` and its integrator, with `tolerances`
+    ``{"rtol": .., "atol": ..}`` or the integrator's defaults)."""
     from fmus.plant.arm_model import MAX_MODES, ArmModel, ArmParameters
     from fmus.plant.integrator import Ros34pw2Integrator
 
@@ -155,22 +167,26 @@ def model_energy_drift(duration: float = ENERGY_TIME) -> Dict[str, object]:
     delta = np.zeros((2, MAX_MODES))
     delta[:, 0] = FREE_DELTA_1
     x = model.initial_state(theta_dot=FREE_THETA_DOT, delta=delta)
-    integrator = Ros34pw2Integrator(model)
+    integrator = Ros34pw2Integrator(model, **(tolerances or {}))
     t, energies, samples = 0.0, [model.energy(x)], []
     for end in (f * duration for f in CHECKPOINT_FRACTIONS):
         x = integrator.advance(x, np.zeros(2), end - t)
         t = end
         energies.append(model.energy(x))
         samples.append({"t": t, "relative_drift": _drift(energies)})
-    return {"duration": duration, "relative_drift": _drift(energies), "samples": samples}
+    return {"duration": duration, "rtol": integrator.rtol, "atol": integrator.atol,
+            "relative_drift": _drift(energies), "samples": samples}
 
 
-def fmu_energy_drift(fmu: Path, duration: float = ENERGY_TIME, step: float = ENERGY_STEP) -> Dict[str, object]:
-    """Relative drift of the FMU's ``energy`` output, read after every step."""
+def fmu_energy_drift(fmu: Path, duration: float = ENERGY_TIME, step: float = ENERGY_STEP,
+                     tolerances: Optional[Dict[str, float]] = None) -> Dict[str, object]:
+    """Relative drift of the FMU's ``energy`` output, read after every step; `tolerances` sets the
+    FMU's parameters ``rtol`` and ``atol`` (None: their start values)."""
     description = read_model_description(str(fmu))
     variables = {v.name: v for v in description.modelVariables}
     values = {"damping": 0.0, "tau[1]": 0.0, "tau[2]": 0.0, "theta_dot0[1]": FREE_THETA_DOT[0],
-              "theta_dot0[2]": FREE_THETA_DOT[1], "delta0[1,1]": FREE_DELTA_1[0], "delta0[2,1]": FREE_DELTA_1[1]}
+              "theta_dot0[2]": FREE_THETA_DOT[1], "delta0[1,1]": FREE_DELTA_1[0], "delta0[2,1]": FREE_DELTA_1[1],
+              **(tolerances or {})}
     unit = FmuUnit(PLANT_MODEL, fmu, description)
     n_steps = round(duration / step)
     checkpoints = [max(1, round(f * n_steps)) for f in CHECKPOINT_FRACTIONS]   # in steps
@@ -178,6 +194,7 @@ def fmu_energy_drift(fmu: Path, duration: float = ENERGY_TIME, step: float = ENE
         unit.instantiate()
         unit.set_values([(variables[name], value) for name, value in values.items()])
         unit.initialize(0.0, duration)
+        used = {name: unit.read_real(variables[name]) for name in ("rtol", "atol")}
         energy = variables["energy"]
         e0 = unit.read_real(energy)
         worst, samples = 0.0, []
@@ -188,7 +205,18 @@ def fmu_energy_drift(fmu: Path, duration: float = ENERGY_TIME, step: float = ENE
                 samples.append({"t": (k + 1) * step, "relative_drift": worst})
     finally:
         unit.close()
-    return {"duration": duration, "step": step, "relative_drift": worst, "samples": samples}
+    return {"duration": duration, "step": step, **used, "relative_drift": worst, "samples": samples}
+
+
+def energy_drifts(plant_fmu: Path, duration: float = ENERGY_TIME, say=lambda line: None) -> List[Dict[str, object]]:
+    """The energy check of the module docstring: the model's and the FMU's drift with each set of
+    ENERGY_TOLERANCES."""
+    results = []
+    for name, tolerances in ENERGY_TOLERANCES.items():
+        say(f"energy of the free arm, {name} tolerances")
+        results.append({"tolerances": name, "model": model_energy_drift(duration, tolerances),
+                        "fmu": fmu_energy_drift(plant_fmu, duration, tolerances=tolerances)})
+    return results
 
 
 def long_runs(fmus: Mapping[str, Path], say=lambda line: None) -> Dict[str, object]:
@@ -198,9 +226,7 @@ def long_runs(fmus: Mapping[str, Path], say=lambda line: None) -> Dict[str, obje
         for scenario in paper_scenarios():
             say(f"long run {scenario.name}")
             runs.append(closed_loop_check(scenario, fmus, Path(work)))
-    say("energy of the free arm")
-    return {"closed_loop": runs, "energy": {"model": model_energy_drift(),
-                                            "fmu": fmu_energy_drift(Path(fmus[PLANT_MODEL]))}}
+    return {"closed_loop": runs, "energy": energy_drifts(Path(fmus[PLANT_MODEL]), say=say)}
 
 
 def format_long_runs(report: Dict[str, object]) -> str:
@@ -211,7 +237,9 @@ def format_long_runs(report: Dict[str, object]) -> str:
         g = ["-" if growth[n] is None else f"{growth[n]:.3g}" for n in WEIGHT_NORMS]
         lines.append(f"{r['scenario']:<26} {r['status']:<10} {r['t_end']:>8g} {g[0]:>9} {g[1]:>9} "
                      f"{str(r['weights_bounded']):>8} {r['rss_growth_mb']:>8.2f} {r['rows']:>7}")
-    for name, e in report["energy"].items():
-        lines.append(f"energy drift of the free undamped arm ({name}) over {e['duration']:g} s: "
-                     f"{e['relative_drift']:.3g}")
+    for check in report["energy"]:
+        for engine in ("model", "fmu"):
+            e = check[engine]
+            lines.append(f"energy drift of the free undamped arm ({engine}, {check['tolerances']} tolerances rtol "
+                         f"{e['rtol']:.0e} atol {e['atol']:.0e}) over {e['duration']:g} s: {e['relative_drift']:.3g}")
     return "\n".join(lines)

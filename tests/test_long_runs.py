@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from fmus_for_tests import loop_fmus, stand_in_dir
-from orchestration.long_runs import (CHECKPOINT_FRACTIONS, closed_loop_check, fmu_energy_drift,
-                                     model_energy_drift)
+from orchestration.long_runs import (CHECKPOINT_FRACTIONS, ENERGY_TOLERANCES, closed_loop_check,
+                                     fmu_energy_drift, model_energy_drift)
 from orchestration.metrics import ExactSum, LoopMetrics, TailMax
 from orchestration.runner import find_fmus
 from orchestration.scenarios import make_scenario, paper_scenarios
@@ -41,12 +41,22 @@ def test_every_paper_scenario_gets_a_report(fmu_dir, tmp_path, scenario):
 
 
 def test_free_undamped_arm_keeps_its_energy(fmu_dir):
-    model = model_energy_drift(duration=2.0)
-    fmu = fmu_energy_drift(fmu_dir["FlexibleArm"], duration=0.5)
-    for drift in (model, fmu):
-        assert 0 < drift["relative_drift"] < ENERGY_DRIFT
-        samples = [s["relative_drift"] for s in drift["samples"]]
-        assert len(samples) == len(CHECKPOINT_FRACTIONS) and samples == sorted(samples)
+    """With the default tolerances the drift stays below them over a short run; with the tight ones it
+    shrinks with the tolerance (what is left at the default is the integrator's, not the model's)."""
+    drifts = {name: (model_energy_drift(duration=2.0, tolerances=tolerances),
+                     fmu_energy_drift(fmu_dir["FlexibleArm"], duration=0.5, tolerances=tolerances))
+              for name, tolerances in ENERGY_TOLERANCES.items()}
+    for runs in drifts.values():
+        for drift in runs:
+            assert 0 < drift["relative_drift"] < ENERGY_DRIFT
+            samples = [s["relative_drift"] for s in drift["samples"]]
+            assert len(samples) == len(CHECKPOINT_FRACTIONS) and samples == sorted(samples)
+        model, fmu = runs                # the FMU's start values are the integrator's defaults
+        assert (model["rtol"], model["atol"]) == (fmu["rtol"], fmu["atol"])
+    tight_model = drifts["tight"][0]
+    assert {"rtol": tight_model["rtol"], "atol": tight_model["atol"]} == ENERGY_TOLERANCES["tight"]
+    for default, tight in zip(drifts["default"], drifts["tight"]):
+        assert tight["relative_drift"] < 1e-3 * default["relative_drift"]
 
 
 def test_streamed_metrics_equal_their_definitions_in_bounded_memory():
