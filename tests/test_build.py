@@ -155,3 +155,19 @@ def test_c_compiler_lookup(monkeypatch):
     assert find_c_compiler() == "/opt/bin/clang"
     monkeypatch.setattr(shutil, "which", lambda name: None)
     assert find_c_compiler() is None
+
+
+def test_plant_library_is_compiled_with_the_compiler_lookup(monkeypatch, tmp_path):
+    """The plant's library lookup uses `find_c_compiler`: here only a `clang` is on the PATH."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    fake = bin_dir / "clang"
+    fake.write_text('#!/bin/sh\nwhile [ $# -gt 0 ]; do\n  if [ "$1" = "-o" ]; then shift; printf clang > "$1"; fi\n'
+                    '  shift\ndone\n')
+    fake.chmod(0o755)
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setenv("PATH", str(bin_dir))
+    target = tmp_path / "cache" / native_library.LIBRARY_NAME
+    assert native_library.compile_library(target) == target and target.read_text() == "clang"
+    monkeypatch.setenv("PATH", str(tmp_path / "nothing"))
+    assert native_library.compile_library(tmp_path / "other" / native_library.LIBRARY_NAME) is None

@@ -5,21 +5,22 @@ The generated inertia terms and the ROS34PW2 step loop exist twice: as C (fast) 
 slower). The library is looked up, in order:
 
 1. ``native/libflexarm_plant.so`` next to the sources (``flexarm build`` compiles it into every FMU);
-2. a copy compiled on first use with the system C compiler (``cc``, or ``$CC``) into a cache directory,
-   ``$FLEXARM_CACHE_DIR``, else ``~/.cache/flexarm-cosim`` or, if that is not writable, one in the
-   temporary directory, keyed by a hash of the sources;
+2. a copy compiled on first use with the system C compiler (``$CC``, else the first of cc, gcc, clang:
+   `fmus.c_compiler`) into a cache directory, ``$FLEXARM_CACHE_DIR``, else ``~/.cache/flexarm-cosim``
+   or, if that is not writable, one in the temporary directory, keyed by a hash of the sources;
 3. none (no compiler, or ``FLEXARM_NO_NATIVE=1``): the Python twins are used.
 """
 import ctypes
 import hashlib
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from ..c_compiler import find_c_compiler
 
 SOURCE_DIR = Path(__file__).resolve().parent / "native"
 SOURCES = ("arm_terms.c", "integrator.c")
@@ -40,7 +41,7 @@ def source_hash():
 
 def compile_library(target):
     """Compile the library to ``target`` with the system C compiler; return target, or None without one."""
-    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    compiler = find_c_compiler()
     if compiler is None:
         return None
     target = Path(target)
