@@ -120,13 +120,25 @@ def compile_c_host(work_dir: Path) -> Optional[Path]:
 def _slave_script(model: str, module: str) -> str:
     """The script pythonfmu instantiates: a subclass (deepest in the hierarchy, same name) of the model.
 
+    If the FMU's package is already imported from a directory that no longer exists, it is imported
+    again from this copy.
+
     pythonfmu 0.7.0's binary executes this file in the module's namespace on every fmi2Instantiate and
     then releases a reference to that namespace which it never took; without a reference to spare, the
     namespace is freed and the next instantiation crashes. The script therefore adds one reference per
     execution.
     """
-    package_module = package_name(model) + module[len("fmus"):]
+    package = package_name(model)
+    package_module = package + module[len("fmus"):]
     return (f'"""FMU entry point of {model}."""\n'
+            "import os\nimport sys\n\n"
+            "# A copy of this FMU extracted elsewhere may have been imported into this interpreter and its\n"
+            "# directory removed since (fmpy deletes what it extracted): its modules could no longer import\n"
+            "# the submodules they load on demand, so this copy is imported afresh.\n"
+            f'_loaded = sys.modules.get("{package}")\n'
+            "if _loaded is not None and not all(os.path.isdir(p) for p in _loaded.__path__):\n"
+            f'    for _name in [n for n in sys.modules if n == "{package}" or n.startswith("{package}.")]:\n'
+            "        del sys.modules[_name]\n\n"
             f"from {package_module} import {model} as _Model\n\n"
             "# pythonfmu's binary releases one reference to this namespace per instantiation: provide it.\n"
             '_namespace_references = globals().setdefault("_namespace_references", [])\n'

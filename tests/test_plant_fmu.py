@@ -117,3 +117,12 @@ def test_two_instances_and_reset_behave(arm_fmu, tmp_path):
     assert first.slave.getReal([first.vr("theta[1]")])[0] == 0.0
     first.close()
     second.close()
+
+
+def test_a_second_extraction_after_the_first_was_removed_loads_its_own_modules(arm_fmu):
+    """fmpy removes what simulate_fmu extracted; a later run in the same interpreter that needs a module
+    the first did not import (the terms for other numbers of modes) must still find it."""
+    for n in ((2, 2), (1, 3), (4, 1)):
+        result = simulate_fmu(str(arm_fmu), stop_time=0.01, output_interval=0.01,
+                              start_values={"N[1]": n[0], "N[2]": n[1], "tau[1]": 0.1}, output=["theta[1]"])
+        assert result["theta[1]"][-1] > 0
