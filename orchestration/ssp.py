@@ -36,23 +36,32 @@ calls it the way it needs to be called. Its limits:
 * transformations on connections are ignored (fmpy looks for them in the ssd namespace, the
   schema puts them in ssc);
 * an input connector without a connection breaks the simulation; output connectors are read with
-  one fmi2GetReal call each per step, so every recorded signal costs time.
+  one fmi2GetReal call each per step, so every recorded signal costs time;
+* it instantiates the FMUs with fmpy's default callbacks, which print the messages, does not say
+  which component's step failed nor when, treats fmi2Discard like an error, and leaves the FMUs
+  instantiated and extracted when a call fails: `simulate_with_fmpy` records the messages, the step
+  in progress and the first non-finite output in an `FmpyRunLog` if given one, and frees the FMUs of a
+  failed run (the package's own extraction directory stays; fmpy keeps it in a local variable).
 """
 from __future__ import annotations
 
 import math
+import shutil
 import zipfile
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, Iterator, List, Optional, Tuple
 from xml.etree.ElementTree import Element, SubElement, fromstring, register_namespace, tostring
 
+from fmpy import fmi2
 from fmpy.model_description import ModelVariable
-from fmpy.ssp.simulation import simulate_ssp
+from fmpy.ssp import simulation as fmpy_ssp
 from fmpy.ssp.ssd import Component, Parameter, ParameterSet, read_ssd
 
 from fmus.slave_base import AUTHOR, LICENSE, PACKAGE_VERSION, base_unit_exponents
 from .build import write_zip_entry
+from .fmu_log_callbacks import InstanceCallbacks
 from .scenarios import CASES, CONTROLLER_MODELS, Scenario, make_scenario
 from .system import Connection, ConfigurationError, SystemPlan, SystemSpec, VariableRef, plan_system
 
@@ -271,17 +280,86 @@ def read_ssp_system(ssp: Path, unzip_dir: Path) -> SspSystem:
                      scenario={key: settings[key] for key in ("case", "controller", "alpha") if key in settings})
 
 
-def simulate_with_fmpy(ssp: Path, stop_time: Optional[float] = None, step: Optional[float] = None):
+@dataclass
+class FmpyRunLog:
+    """What `simulate_with_fmpy` saw of ``simulate_ssp``'s run that fmpy does not report."""
+
+    #: (component, status, message) of every message the FMUs logged
+    messages: List[Tuple[str, int, str]] = field(default_factory=list)
+    #: the component whose step runs (or ran last), the communication point of that step, and the
+    #: number of messages when it began
+    component: Optional[str] = None
+    time: Optional[float] = None
+    step_start: int = 0
+    #: "component.connector = value at t = ..." of the first non-finite output after a step
+    non_finite: Optional[str] = None
+
+    def step_messages(self) -> List[Tuple[int, str]]:
+        """(status, message) of what the stepping component logged during its step."""
+        return [(status, text) for name, status, text in self.messages[self.step_start:] if name == self.component]
+
+    def record(self, environment, instance_name: bytes, status: int, category: bytes, message: bytes) -> None:
+        self.messages.append((instance_name.decode(), status, message.decode()))
+
+    def step_began(self, component, time: float) -> None:
+        self.component, self.time, self.step_start = component.name, time, len(self.messages)
+
+    def step_ended(self, component, time: float) -> None:
+        if self.non_finite is None:
+            self.non_finite = next((f"{component.name}.{c.name} = {c.value!r} at t = {time:g} s"
+                                    for c in component.connectors if c.kind == "output"
+                                    and isinstance(c.value, float) and not math.isfinite(c.value)), None)
+
+
+@contextmanager
+def _observed_fmpy_run(run_log: Optional[FmpyRunLog]) -> Iterator[List[object]]:
+    """Wrap fmpy.ssp.simulation's instantiate_fmu and do_step for one run (see the module docstring):
+    yields the list of the components instantiated; with a `run_log`, the FMUs log into it instead of
+    through fmpy's default callbacks, and every step is recorded there."""
+    instantiated: List[object] = []
+    instantiate, step, callbacks = fmpy_ssp.instantiate_fmu, fmpy_ssp.do_step, fmi2.defaultCallbacks
+    routed = InstanceCallbacks(run_log.record) if run_log is not None else None
+
+    def observed_instantiate(component, *args, **kwargs):
+        instantiate(component, *args, **kwargs)
+        instantiated.append(component)
+
+    def observed_step(component, time, step_size):
+        if run_log is not None:
+            run_log.step_began(component, time)
+        step(component, time, step_size)
+        if run_log is not None:
+            run_log.step_ended(component, time + step_size)
+
+    fmpy_ssp.instantiate_fmu, fmpy_ssp.do_step = observed_instantiate, observed_step
+    if routed is not None:
+        fmi2.defaultCallbacks = routed.functions      # FMU2Slave.instantiate reads it at every call
+    try:
+        yield instantiated
+    finally:
+        fmpy_ssp.instantiate_fmu, fmpy_ssp.do_step, fmi2.defaultCallbacks = instantiate, step, callbacks
+
+
+def simulate_with_fmpy(ssp: Path, stop_time: Optional[float] = None, step: Optional[float] = None,
+                       run_log: Optional[FmpyRunLog] = None):
     """``fmpy.ssp.simulation.simulate_ssp`` with the SSD's start values, stop time and step (from the
     DefaultExperiment and the scenario annotation unless given); returns its structured array, rows
-    labelled with the time before each step (see the module docstring)."""
+    labelled with the time before each step (see the module docstring). With a `run_log`, the FMUs'
+    messages and the steps go there. A failed call raises fmpy's exception, after the FMUs are freed."""
     stored_stop, settings = _stored_settings(Path(ssp))
     stop = stop_time if stop_time is not None else stored_stop
     step = step if step is not None else float(settings["stepSize"]) if "stepSize" in settings else None
     if stop is None or step is None or not (math.isfinite(stop) and math.isfinite(step) and step > 0):
         raise ConfigurationError(f"{ssp}: give the stop time and the step, the package does not hold them")
-    return simulate_ssp(str(ssp), start_time=0.0, stop_time=stop, step_size=step,
-                        parameter_set=fmpy_parameter_set(Path(ssp)))
+    with _observed_fmpy_run(run_log) as instantiated:
+        try:
+            return fmpy_ssp.simulate_ssp(str(ssp), start_time=0.0, stop_time=stop, step_size=step,
+                                         parameter_set=fmpy_parameter_set(Path(ssp)))
+        except Exception:
+            for component in instantiated:      # fmi2FreeInstance only: fmi2Terminate is not allowed after an error
+                component.fmu.freeInstance()
+                shutil.rmtree(component.unzipdir, ignore_errors=True)
+            raise
 
 
 # ------------------------------------------------------------------------------------------ command line
