@@ -27,12 +27,20 @@ An SSP package (``.ssp``, `orchestration.ssp`) gets two checks, the others read 
 (default alpha), written into ``build/closed_loop``; their DefaultExperiment is the paper's 20 s,
 so give ``--stop-time`` for a quick check.
 
+A run the FMU itself stops with fmi2Discard and a reason in its log (`orchestration.stopped_by_discard`:
+the paper's scenarios diverge with the paper's gains) ends a check that steps, which then passes
+with the detail "stopped by fmi2Discard at t = ...: <the FMU's message>", the rows before the stop
+checked as usual (finite outputs). fmpy 0.3.32's container returns a nested discard as fmi2Error:
+the detail names the nested FMU and says so. Any other failed step (fmi2Error, fmi2Fatal, a discard
+without a reason) fails the check; ``flexarm check`` lists the stops below the table.
+
 The checks run the FMUs in this process (fmpy) and in child processes (the C host).
 """
 from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 import tempfile
 import traceback
@@ -44,6 +52,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.model_description import ModelDescription
 from fmpy.ssp.ssd import read_ssd
@@ -54,18 +63,24 @@ from .container import write_container_fmu
 from .fmu_log_callbacks import InstanceCallbacks
 from .runner import DEFAULT_FMU_DIR
 from .scenarios import CASES, CONTROLLER_MODELS, make_scenario
-from .ssp import read_ssp_system, simulate_with_fmpy, write_ssp
+from .ssp import FmpyRunLog, read_ssp_system, simulate_with_fmpy, write_ssp
+from .stopped_by_discard import DISCARD, Log, Stop, StepFailed, StoppedByDiscard, discard_stop
 from .system import plan_system
 
 OK, FAIL, SKIP, NA = "ok", "FAIL", "skip", "n/a"
 CHECKS = ("validate", "fmi", "c-host", "simulate", "lifecycle", "var-step", "deps", "state")
-#: Steps of the short runs of the c-host, lifecycle, deps and state checks.
+#: Steps of the short runs of the c-host, lifecycle, var-step and state checks.
 SHORT_RUN_STEPS = 4
 #: Step sizes of the var-step check, in default steps; they end at 4 default steps like uniform steps.
 VARIABLE_STEPS = (0.5, 1.5, 2.0)
 #: Agreement required of the var-step check, relative to each output (an FMU integrating with a
 #: tolerance differs by about that tolerance; one ignoring the step sizes by a whole step's change).
 VARIABLE_STEP_RTOL = 1e-3
+#: Exit status of the C host when a step returned another status than fmi2OK, and what it prints then
+#: and for every message of the FMU (see orchestration/fmi_host.c).
+HOST_STOPPED = 3
+HOST_STOP = re.compile(r"^stopped: fmi2DoStep\((?P<time>[^,]+), [^)]+\) returned status (?P<status>\d+)$", re.M)
+HOST_MESSAGE = re.compile(r"^\[[^|\]]*\|(?P<status>\d+)\|[^\]]*\] (?P<text>.*)$")
 #: An archive holding this file is an fmpy container FMU, which steps with a fixed internal step.
 CONTAINER_CONFIGURATION = "resources/container.json"
 #: Where ``flexarm check --all`` writes the closed-loop FMUs and SSP packages.
@@ -92,11 +107,16 @@ class CheckFailed(Exception):
 class Result:
     status: str
     detail: str = ""
+    stop: Optional[Stop] = None     # the run the FMU stopped, for a check that passed that way
 
 
 # ---------------------------------------------------------------------------------- FMU instances
 class FmpyInstance:
-    """One instantiated co-simulation slave of an FMU, extracted into `work_dir`, recording its log."""
+    """One instantiated co-simulation slave of an FMU, extracted into `work_dir`, recording its log.
+
+    As a context manager it is closed on exit: terminated and freed, or only freed when an exception
+    leaves the block (fmi2Terminate is not allowed after fmi2Error).
+    """
 
     def __init__(self, fmu: Path, work_dir: Path, instance_name: str = "instance", logging_on: bool = True):
         self.unzip_dir = Path(extract(str(fmu), unzipdir=str(Path(work_dir) / f"{Path(fmu).stem}_{instance_name}")))
@@ -107,9 +127,32 @@ class FmpyInstance:
                                modelIdentifier=self.model_description.coSimulation.modelIdentifier,
                                instanceName=instance_name)
         self.slave.instantiate(loggingOn=logging_on, callbacks=self._callbacks.functions)
+        self.is_container = (self.unzip_dir / CONTAINER_CONFIGURATION).is_file()
+
+    def __enter__(self) -> "FmpyInstance":
+        return self
+
+    def __exit__(self, kind, error, trace) -> None:
+        if kind is None:
+            self.close()
+        else:
+            self.slave.freeInstance()
 
     def _record(self, env, instance_name, status, category, message):
         self.messages.append((status, (category or b"").decode(), message.decode()))
+
+    def log_since(self, mark: int) -> Log:
+        """(status, message) of the messages logged since there were `mark`."""
+        return [(status, text) for status, _, text in self.messages[mark:]]
+
+    def do_step(self, t: float, h: float) -> None:
+        """fmi2DoStep from t; StoppedByDiscard if the FMU discarded the step and said why, StepFailed
+        for any other failed step."""
+        mark = len(self.messages)
+        try:
+            self.slave.doStep(t, h)
+        except FMICallException as error:
+            raise StoppedByDiscard(discard_stop(error.status, self.log_since(mark), t, self.is_container)) from None
 
     def vr(self, name: str) -> int:
         return next(v.valueReference for v in self.model_description.modelVariables if v.name == name)
@@ -149,16 +192,25 @@ def _experiment(md: ModelDescription) -> Tuple[float, float]:
 
 
 def _steps(fmu: FmpyInstance, t0: float, sizes: Sequence[float], inputs: Dict[int, float]) -> np.ndarray:
-    """Set `inputs` before each step, step through `sizes` from t0; the Real outputs after each step."""
+    """Set `inputs` before each step, step through `sizes` from t0; the Real outputs after each step,
+    which must be finite (a step the FMU discards ends the run: `FmpyInstance.do_step`)."""
     outputs = [v.valueReference for v in real_outputs(fmu.model_description)]
     rows, t = [], t0
     for size in sizes:
         if inputs:
             fmu.slave.setReal(list(inputs), list(inputs.values()))
-        fmu.slave.doStep(t, size)
+        fmu.do_step(t, size)
         t += size
         rows.append(fmu.slave.getReal(outputs) if outputs else [])
+        _require_finite(np.array(rows[-1:], dtype=float), [t])
     return np.array(rows, dtype=float)
+
+
+def _require_finite(rows: np.ndarray, times: Sequence[float]) -> None:
+    """CheckFailed naming the first of `times` whose row of outputs is not finite."""
+    bad = ~np.all(np.isfinite(rows.reshape(len(times), -1)), axis=1)
+    if np.any(bad):
+        raise CheckFailed(f"non-finite outputs at t = {times[int(np.argmax(bad))]:g} s")
 
 
 def changed_value(variable, delta: float = 0.5) -> float:
@@ -341,7 +393,22 @@ def run_c_host(host: Path, unzip_dir: Path, md: ModelDescription, start: float, 
 def host_rows(result: subprocess.CompletedProcess) -> np.ndarray:
     """The host's CSV output as rows of [run, time, outputs...]."""
     lines = result.stdout.strip().splitlines()[1:]
-    return np.array([[float(field) for field in line.split(",")] for line in lines], dtype=float)
+    rows = [[float(field) for field in line.split(",")] for line in lines]
+    return np.array(rows, dtype=float) if rows else np.empty((0, 2))
+
+
+def host_log(result: subprocess.CompletedProcess) -> Log:
+    """(status, message) of the FMU's messages in the host's stderr."""
+    return [(int(match["status"]), match["text"]) for match in map(HOST_MESSAGE.match, result.stderr.splitlines())
+            if match]
+
+
+def host_stop(result: subprocess.CompletedProcess) -> Tuple[float, int]:
+    """(communication point, status) of the step that stopped the host (exit status HOST_STOPPED)."""
+    match = HOST_STOP.search(result.stderr)
+    if match is None:
+        raise CheckFailed(f"the host stopped without saying where: {result.stderr.strip()[-500:]}")
+    return float(match["time"]), int(match["status"])
 
 
 # ---------------------------------------------------------------------------------- the checks
@@ -387,14 +454,18 @@ def check_c_host(subject: Subject) -> Result:
     start, step = _experiment(subject.md)
     outputs = [v.valueReference for v in real_outputs(subject.md)]
     result = run_c_host(subject.c_host, unzip_dir, subject.md, start, step, SHORT_RUN_STEPS, 2, (), outputs)
-    if result.returncode != 0:
+    if result.returncode not in (0, HOST_STOPPED):
         raise CheckFailed(f"exit status {result.returncode}: {result.stderr.strip()[-500:]}")
     rows = host_rows(result)
+    _require_finite(rows[:, 2:], rows[:, 1])
+    if result.returncode == HOST_STOPPED:
+        time, status = host_stop(result)
+        if rows.size and rows[-1, 0] > 0:
+            raise CheckFailed(f"the run after fmi2Reset stopped at t = {time:g} s, the first run did not")
+        raise StoppedByDiscard(discard_stop(status, host_log(result), time, subject.is_container))
     first, second = rows[rows[:, 0] == 0, 1:], rows[rows[:, 0] == 1, 1:]
     if len(first) != SHORT_RUN_STEPS + 1 or not np.array_equal(first, second):
         raise CheckFailed("the run after fmi2Reset differs from the first run")
-    if not np.all(np.isfinite(rows)):
-        raise CheckFailed("non-finite outputs")
     return Result(OK)
 
 
@@ -403,35 +474,46 @@ def check_simulate(subject: Subject) -> Result:
     stop = float(subject.md.defaultExperiment.stopTime)
     if subject.stop_time is not None:
         stop = start + step * max(1, round((subject.stop_time - start) / step))
-    fmu = subject.instance("simulate")
-    try:
-        result = simulate_fmu(str(fmu.unzip_dir), stop_time=stop, model_description=subject.md,
-                              fmu_instance=fmu.slave, terminate=False)
-    except Exception as error:
-        fmu.slave.freeInstance()
-        messages = [text for status, _, text in fmu.messages if status >= 2]
-        raise CheckFailed(f"{error}" + (f"; the FMU logged: {' | '.join(messages[-3:])}" if messages else ""))
-    fmu.close()
+    progress = dict(time=start, mark=0, recorder=None)
+
+    def step_finished(time, recorder) -> bool:
+        # fmpy retries a discarded step of an FMU that does not declare itself terminated: end there
+        progress["recorder"] = recorder
+        if time <= progress["time"]:
+            return False
+        progress.update(time=time, mark=len(fmu.messages))
+        return True
+
+    stopped = None
+    with subject.instance("simulate") as fmu:
+        try:
+            result = simulate_fmu(str(fmu.unzip_dir), stop_time=stop, model_description=subject.md,
+                                  fmu_instance=fmu.slave, terminate=False, step_finished=step_finished)
+        except FMICallException as error:   # the container's fmi2Error of a nested discard, or a failure
+            stopped = discard_stop(error.status, fmu.log_since(progress["mark"]), progress["time"], fmu.is_container)
+            result = progress["recorder"].result() if progress["recorder"] is not None else None
+        else:
+            end = float(result["time"][-1])
+            if not math.isclose(end, stop, rel_tol=1e-9, abs_tol=1e-12):   # fmpy ends a run at a discarded step
+                stopped = discard_stop(DISCARD, fmu.log_since(progress["mark"]), end, fmu.is_container)
     names = [v.name for v in real_outputs(subject.md)]
-    values = np.array([result[name] for name in names], dtype=float) if names else np.zeros((0, 1))
-    if not math.isclose(float(result["time"][-1]), stop, rel_tol=1e-9, abs_tol=1e-12):
-        raise CheckFailed(f"ended at t = {result['time'][-1]:g} s, not {stop:g} s")
-    if not np.all(np.isfinite(values)):
-        raise CheckFailed("non-finite outputs")
+    if result is not None and names:
+        _require_finite(np.array([result[name] for name in names], dtype=float).T, result["time"])
+    if stopped is not None:
+        raise StoppedByDiscard(stopped)
     return Result(OK, f"to {stop:g} s")
 
 
 def check_lifecycle(subject: Subject) -> Result:
     start, step = _experiment(subject.md)
     for round_ in (1, 2):
-        fmu = subject.instance(f"lifecycle{round_}")
         runs = []
-        for run in range(2):
-            if run:
-                fmu.slave.reset()
-            fmu.initialize(start)
-            runs.append(_steps(fmu, start, [step] * SHORT_RUN_STEPS, {}))
-        fmu.close()
+        with subject.instance(f"lifecycle{round_}") as fmu:
+            for run in range(2):
+                if run:
+                    fmu.slave.reset()
+                fmu.initialize(start)
+                runs.append(_steps(fmu, start, [step] * SHORT_RUN_STEPS, {}))
         if not np.array_equal(runs[0], runs[1]):
             raise CheckFailed(f"round {round_}: the run after fmi2Reset differs from the first")
     return Result(OK)
@@ -444,10 +526,9 @@ def check_variable_steps(subject: Subject) -> Result:
     inputs = _nudged_inputs(subject.md)
     results = []
     for name, sizes in (("uniform", [step] * SHORT_RUN_STEPS), ("varying", [k * step for k in VARIABLE_STEPS])):
-        fmu = subject.instance(name)
-        fmu.initialize(start)
-        results.append(_steps(fmu, start, sizes, inputs)[-1])
-        fmu.close()
+        with subject.instance(name) as fmu:
+            fmu.initialize(start)
+            results.append(_steps(fmu, start, sizes, inputs)[-1])
     uniform, varying = results
     floor = 1e-9 * float(np.max(np.abs(uniform))) if uniform.size else 0.0
     if not np.allclose(varying, uniform, rtol=VARIABLE_STEP_RTOL, atol=floor):
@@ -464,21 +545,20 @@ def check_dependencies(subject: Subject) -> Result:
         return Result(NA, "no Real inputs")
     outputs = real_outputs(subject.md)
     listed = {u.variable.name: u.dependencies for u in subject.md.outputs}
-    fmu = subject.instance("deps")
     start, _ = _experiment(subject.md)
-    fmu.initialize(start)
-    reference = fmu.slave.getReal([v.valueReference for v in outputs])
     wrong = []
-    for variable in inputs:
-        fmu.slave.setReal([variable.valueReference], [changed_value(variable)])
-        changed = fmu.slave.getReal([v.valueReference for v in outputs])
-        fmu.slave.setReal([variable.valueReference], [float(variable.start)])
-        for output, before, after in zip(outputs, reference, changed):
-            dependencies = listed.get(output.name)
-            declared = dependencies is None or variable in dependencies
-            if before != after and not declared:
-                wrong.append(f"{output.name} changes with {variable.name}")
-    fmu.close()
+    with subject.instance("deps") as fmu:
+        fmu.initialize(start)
+        reference = fmu.slave.getReal([v.valueReference for v in outputs])
+        for variable in inputs:
+            fmu.slave.setReal([variable.valueReference], [changed_value(variable)])
+            changed = fmu.slave.getReal([v.valueReference for v in outputs])
+            fmu.slave.setReal([variable.valueReference], [float(variable.start)])
+            for output, before, after in zip(outputs, reference, changed):
+                dependencies = listed.get(output.name)
+                declared = dependencies is None or variable in dependencies
+                if before != after and not declared:
+                    wrong.append(f"{output.name} changes with {variable.name}")
     if wrong:
         raise CheckFailed("undeclared direct dependencies: " + ", ".join(wrong[:5]))
     return Result(OK)
@@ -491,25 +571,23 @@ def check_state(subject: Subject) -> Result:
     start, step = _experiment(subject.md)
     inputs = _nudged_inputs(subject.md)
     t1 = start + SHORT_RUN_STEPS * step
-    fmu = subject.instance("state")
-    fmu.initialize(start)
-    _steps(fmu, start, [step] * SHORT_RUN_STEPS, inputs)
-    state = fmu.slave.getFMUstate()
-    first = _steps(fmu, t1, [step] * SHORT_RUN_STEPS, inputs)
-    fmu.slave.setFMUstate(state)
-    again = _steps(fmu, t1, [step] * SHORT_RUN_STEPS, inputs)
-    serialized = fmu.slave.serializeFMUstate(state) if cosim.canSerializeFMUstate else None
-    fmu.slave.freeFMUstate(state)
-    fmu.close()
+    with subject.instance("state") as fmu:
+        fmu.initialize(start)
+        _steps(fmu, start, [step] * SHORT_RUN_STEPS, inputs)
+        state = fmu.slave.getFMUstate()
+        first = _steps(fmu, t1, [step] * SHORT_RUN_STEPS, inputs)
+        fmu.slave.setFMUstate(state)
+        again = _steps(fmu, t1, [step] * SHORT_RUN_STEPS, inputs)
+        serialized = fmu.slave.serializeFMUstate(state) if cosim.canSerializeFMUstate else None
+        fmu.slave.freeFMUstate(state)
     if not np.array_equal(first, again):
         raise CheckFailed("the run after fmi2SetFMUstate differs")
     if serialized is not None:
-        fresh = subject.instance("state_fresh")
-        restored = fresh.slave.deSerializeFMUstate(serialized)
-        fresh.slave.setFMUstate(restored)
-        fresh.slave.freeFMUstate(restored)
-        continued = _steps(fresh, t1, [step] * SHORT_RUN_STEPS, inputs)
-        fresh.close()
+        with subject.instance("state_fresh") as fresh:
+            restored = fresh.slave.deSerializeFMUstate(serialized)
+            fresh.slave.setFMUstate(restored)
+            fresh.slave.freeFMUstate(restored)
+            continued = _steps(fresh, t1, [step] * SHORT_RUN_STEPS, inputs)
         if not np.array_equal(first, continued):
             raise CheckFailed("a fresh instance with the deserialized state continues differently")
     return Result(OK)
@@ -532,10 +610,19 @@ def check_ssp_validate(subject: Subject) -> Result:
 
 
 def check_ssp_simulate(subject: Subject) -> Result:
-    result = simulate_with_fmpy(subject.path, stop_time=subject.stop_time)
-    values = np.array([result[name] for name in result.dtype.names], dtype=float)
-    if not np.all(np.isfinite(values)):
-        raise CheckFailed("non-finite connector values")
+    run_log = FmpyRunLog()
+    try:
+        result = simulate_with_fmpy(subject.path, stop_time=subject.stop_time, run_log=run_log)
+    except FMICallException as error:
+        if run_log.component is None:           # not a step: instantiation or initialization
+            raise
+        stopped = discard_stop(error.status, run_log.step_messages(), run_log.time, instance=run_log.component)
+    else:
+        stopped = None
+    if run_log.non_finite is not None:
+        raise CheckFailed(f"non-finite output {run_log.non_finite}")
+    if stopped is not None:
+        raise StoppedByDiscard(stopped)
     return Result(OK, f"to {result['time'][-1]:g} s (fmpy labels a row with the time before its step)")
 
 
@@ -546,7 +633,9 @@ SSP_CHECK_FUNCTIONS: Dict[str, Callable[[Subject], Result]] = {
 def _run_one(function: Callable[[Subject], Result], subject: Subject) -> Result:
     try:
         return function(subject)
-    except CheckFailed as failure:
+    except StoppedByDiscard as stopped:
+        return Result(OK, str(stopped), stopped.stop)
+    except (CheckFailed, StepFailed) as failure:
         return Result(FAIL, str(failure))
     except Exception as error:   # an FMU call that failed, an unreadable file: a failed check, not a crash
         last = traceback.extract_tb(error.__traceback__)[-1]
@@ -578,17 +667,21 @@ def check_fmus(paths: Sequence[Path], stop_time: Optional[float] = None,
 
 
 def format_report(results: Dict[Path, Dict[str, Result]]) -> str:
-    """The table (one row per FMU), then the details of every check that did not pass."""
+    """The table (one row per FMU), then the details of every check that did not pass and of every
+    run the FMU stopped (one line for the checks of an FMU that stopped alike)."""
     names = list(next(iter(results.values())).keys()) if results else list(CHECKS)
     label = max([len("FMU")] + [len(p.name) for p in results])
     widths = [max(len(n), 4) for n in names]
     def line(first, cells):
         return "  ".join([first.ljust(label)] + [c.ljust(w) for c, w in zip(cells, widths)]).rstrip()
     lines = [line("FMU", names)] + [line(path.name, [row[n].status for n in names]) for path, row in results.items()]
-    details = [f"{path.name} {name}: {result.status}: {result.detail}"
-               for path, row in results.items() for name, result in row.items()
-               if result.status in (FAIL, SKIP) and result.detail]
-    return "\n".join(lines + ([""] + details if details else []))
+    details: Dict[Tuple[str, str, str], List[str]] = {}
+    for path, row in results.items():
+        for name, result in row.items():
+            if (result.status in (FAIL, SKIP) or result.stop is not None) and result.detail:
+                details.setdefault((path.name, result.status, result.detail), []).append(name)
+    notes = [f"{fmu} {', '.join(checks)}: {status}: {detail}" for (fmu, status, detail), checks in details.items()]
+    return "\n".join(lines + ([""] + notes if notes else []))
 
 
 def passed(results: Dict[Path, Dict[str, Result]]) -> bool:

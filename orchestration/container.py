@@ -37,7 +37,15 @@ fmpy 0.3.32's container and FMI 2.0 FMUs, and what is done here about it:
   are exact;
 * it has no FMU state, does not implement fmi2SetDebugLogging (returns fmi2Error) and takes
   only communication steps that are whole numbers of its fixed step, so the FMU declares
-  canGetAndSetFMUstate and canHandleVariableCommunicationStepSize false.
+  canGetAndSetFMUstate and canHandleVariableCommunicationStepSize false;
+* a nested FMU's fmi2Discard (the paper's scenarios diverge with the paper's gains, and the plant or
+  controller then discards its step with the reason in its log) reaches the host as fmi2Error;
+  the log tells it apart: the nested FMU's message, then the container's line for the nested call,
+  ``[plant] fmi2DoStep(currentCommunicationPoint=..., ...) -> fmi2Discard`` (with logging on:
+  ``loggingOn`` at fmi2Instantiate). ``flexarm check`` counts such an fmi2Error as the nested
+  FMU's discard (`orchestration.stopped_by_discard`);
+* after that fmi2Error, fmi2Reset resets the nested FMUs but not the container's own stepping: in
+  the next run it steps them from the start time twice, which they refuse (instantiate anew instead).
 """
 from __future__ import annotations
 

@@ -7,8 +7,12 @@
  *   OUTPUTS   real outputs read after initialization and after every step, "vr,vr"
  *   REJECTED  real values that must be refused with fmi2Error after initialization, "vr=value,..."
  * The run (instantiate, setup, initialize, steps) is repeated RUNS times, with fmi2Reset in between.
- * Prints "run,time,<output vr>..." as CSV on stdout; messages of the FMU go to stderr.
- * Exit status: 0 on success, 1 on a failed call, 2 on bad usage.
+ * Prints "run,time,<output vr>..." as CSV on stdout; the FMU is instantiated with logging on and its
+ * messages go to stderr as "[instance|status|category] message".
+ * A step that does not return fmi2OK (an FMU that discards a step whose state left its range, or fails)
+ * ends the host: it prints "stopped: fmi2DoStep(T, H) returned status S" on stderr, after the rows of
+ * the steps before.
+ * Exit status: 0 on success, 1 on another failed call, 2 on bad usage, 3 when a step stopped the host.
  */
 #include <dlfcn.h>
 #include <stdarg.h>
@@ -119,7 +123,7 @@ int main(int argc, char **argv) {
     fmi2Status (*terminate)(fmi2Component) = symbol(library, "fmi2Terminate");
 
     fmi2CallbackFunctions callbacks = {log_message, calloc, free, NULL, NULL};
-    fmi2Component c = instantiate("host", fmi2CoSimulation, guid, resources, &callbacks, fmi2False, fmi2False);
+    fmi2Component c = instantiate("host", fmi2CoSimulation, guid, resources, &callbacks, fmi2False, fmi2True);
     if (!c) {
         fprintf(stderr, "fmi2Instantiate failed\n");
         return 1;
@@ -145,7 +149,12 @@ int main(int argc, char **argv) {
             double time = start + k * step;
             if (k > 0) {
                 if (inputs.n) CHECK(set_real(c, inputs.vr, inputs.n, inputs.value));
-                CHECK(do_step(c, start + (k - 1) * step, step, fmi2True));
+                fmi2Status status = do_step(c, start + (k - 1) * step, step, fmi2True);
+                if (status != fmi2OK) {
+                    fprintf(stderr, "stopped: fmi2DoStep(%.17g, %.17g) returned status %d\n", start + (k - 1) * step,
+                            step, (int)status);
+                    return 3;
+                }
             }
             if (outputs.n) CHECK(get_real(c, outputs.vr, outputs.n, values));
             printf("%d,%.17g", run, time);

@@ -21,3 +21,13 @@ def demo_fmu(tmp_path_factory) -> Path:
     loader = compile_loader(out_dir)
     return build_fmu("DemoSlave", "fmus.demo_slave", out_dir, loader,
                      extra_modules={"demo_slave.py": TESTS_DIR / "demo_slave.py"})
+
+
+@pytest.fixture(scope="session")
+def failing_fmus(tmp_path_factory) -> dict:
+    """{model name: path} of the models of tests/failing_slaves.py, built like the project's FMUs."""
+    out_dir = tmp_path_factory.mktemp("failing_fmus")
+    loader = compile_loader(out_dir)
+    modules = {name: TESTS_DIR / name for name in ("demo_slave.py", "failing_slaves.py")}
+    return {model: build_fmu(model, "fmus.failing_slaves", out_dir, loader, extra_modules=modules)
+            for model in ("LoggedDiscard", "SilentDiscard", "ErrorInStep")}

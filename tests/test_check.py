@@ -7,6 +7,10 @@ import pytest
 
 from orchestration.check import (CHECKS, FAIL, NA, OK, SKIP, add_subcommand, check_fmus, closed_loop_products,
                                  format_report, model_description_problems, passed)
+from orchestration.stopped_by_discard import StepFailed, Stop, discard_stop
+
+#: The checks that step the FMU.
+STEPPING = ("c-host", "simulate", "lifecycle", "var-step", "state")
 
 
 def _xml(fmu) -> bytes:
@@ -124,15 +128,96 @@ def test_undeclared_feedthrough_and_bad_structure_fail_the_check(fmu_dir, tmp_pa
     assert "Hidden.fmu deps: FAIL: undeclared direct dependencies" in format_report(results)
 
 
-def test_closed_loop_products_and_an_ssp_check(fmu_dir, tmp_path):
-    products = closed_loop_products(fmu_dir, tmp_path)
-    assert sorted(p.name for p in products) == sorted(
+@pytest.fixture(scope="module")
+def closed_loop(fmu_dir, tmp_path_factory) -> dict:
+    """{file name: path} of `closed_loop_products`."""
+    return {p.name: p for p in closed_loop_products(fmu_dir, tmp_path_factory.mktemp("closed_loop"))}
+
+
+def test_closed_loop_products_and_an_ssp_check(closed_loop):
+    assert sorted(closed_loop) == sorted(
         [f"ClosedLoop_case{c}_{k}_alpha1.fmu" for c in (1, 2) for k in ("lewis", "proposed")]
         + [f"case{c}_{k}_alpha1.ssp" for c in (1, 2) for k in ("lewis", "proposed")])
-    ssp = tmp_path / "case1_proposed_alpha1.ssp"
+    ssp = closed_loop["case1_proposed_alpha1.ssp"]
     row = check_fmus([ssp], stop_time=0.002)[ssp]
     assert row["validate"].status == row["simulate"].status == OK, row
+    assert row["simulate"].stop is None and row["simulate"].detail.startswith("to 0.0019 s (fmpy labels")
     assert {row[name].status for name in CHECKS if name not in ("validate", "simulate")} == {NA}
+
+
+def test_a_diverging_paper_case_passes_stopped_by_its_discard(closed_loop):
+    """Lewis's weights diverge in the first millisecond of case 1: the controller discards its step
+    and says why; the closed-loop FMU (whose container returns the discard as fmi2Error) and the
+    SSP package pass, and the report says where and why they stopped."""
+    fmu, ssp = closed_loop["ClosedLoop_case1_lewis_alpha1.fmu"], closed_loop["case1_lewis_alpha1.ssp"]
+    results = check_fmus([fmu, ssp], stop_time=0.002)
+    report = format_report(results)
+    assert passed(results), report
+    row = results[fmu]
+    assert {row[name].status for name in ("validate", "fmi", "simulate", "lifecycle")} == {OK}, report
+    for name in ("c-host", "simulate", "lifecycle"):
+        if row[name].status == SKIP:
+            continue
+        stop = row[name].stop
+        assert (stop.instance, stop.container) == ("controller", True), report
+        assert 0.0 < stop.time < 0.001 and "the NN weights diverged" in stop.reason
+        assert row[name].detail.startswith("stopped by fmi2Discard of nested FMU controller (fmpy ")
+        assert "container returns it as fmi2Error) at t = " in row[name].detail
+    stop = results[ssp]["simulate"].stop
+    assert (stop.instance, stop.container) == ("controller", False) and 0.0 < stop.time < 0.001
+    assert f"{ssp.name} simulate: ok: stopped by fmi2Discard of controller at t = " in report
+    assert f"{fmu.name} c-host, simulate, lifecycle: ok: stopped by fmi2Discard" in report or \
+        row["c-host"].status == SKIP
+
+
+def test_a_discard_with_its_reason_passes_other_failed_steps_fail(failing_fmus):
+    """Steps refused from t = 0.02 s: with fmi2Discard and a message every stepping check passes and
+    says so; a discard without a message or an fmi2Error fails every stepping check."""
+    results = check_fmus(list(failing_fmus.values()), stop_time=0.05)
+    report = format_report(results)
+    for model, fmu in failing_fmus.items():
+        row = results[fmu]
+        assert row["validate"].status == row["fmi"].status == row["deps"].status == OK, report
+        for name in STEPPING:
+            if name == "c-host" and row[name].status == SKIP:
+                continue
+            if model == "LoggedDiscard":
+                assert row[name].status == OK and row[name].stop == Stop(
+                    0.02, "LoggedDiscard: the state left its range in the step from t = 0.02 s"), report
+            else:
+                assert row[name].status == FAIL and row[name].stop is None, report
+    failing = {r.detail for name, r in results[failing_fmus["ErrorInStep"]].items() if r.status == FAIL}
+    assert failing == {"fmi2DoStep returned fmi2Error; the FMU logged: ErrorInStep: the step from t = 0.02 s fails"}
+    failing = {r.detail for name, r in results[failing_fmus["SilentDiscard"]].items() if r.status == FAIL}
+    assert failing == {"fmi2DoStep returned fmi2Discard without a reason in the FMU's log"}
+    assert not passed(results)
+    assert "LoggedDiscard.fmu c-host, simulate, lifecycle, var-step, state: ok: stopped by fmi2Discard at " \
+           "t = 0.02 s: LoggedDiscard: the state left its range" in report or results[
+               failing_fmus["LoggedDiscard"]]["c-host"].status == SKIP
+
+
+def _container_call(instance, status, time=0.5):
+    return (3 if status != "fmi2OK" else 0,
+            f"[{instance}] fmi2DoStep(currentCommunicationPoint={time}, communicationStepSize=0.25, "
+            f"noSetFMUStatePriorToCurrentPoint=1) -> {status}")
+
+
+def test_nested_discards_in_a_container_log():
+    """fmpy's container returns a nested discard as fmi2Error: its log tells it from a nested error."""
+    reason = (3, "diverged at t = 0.75 s")
+    discarded = [_container_call("trajectory", "fmi2OK"), reason, _container_call("plant", "fmi2Discard")]
+    assert discard_stop(3, discarded, 0.0, container=True) == Stop(0.5, "diverged at t = 0.75 s", "plant", True)
+    with pytest.raises(StepFailed, match="fmi2DoStep returned fmi2Error; the FMU logged: diverged"):
+        discard_stop(3, discarded, 0.0, container=False)            # an FMU that is no container
+    failed = [reason, _container_call("controller", "fmi2Error"), _container_call("plant", "fmi2Discard")]
+    with pytest.raises(StepFailed, match="returned fmi2Error"):
+        discard_stop(3, failed, 0.0, container=True)
+    silent = [_container_call("trajectory", "fmi2OK"), _container_call("plant", "fmi2Discard")]
+    with pytest.raises(StepFailed, match="nested FMU plant returned fmi2Discard without a reason"):
+        discard_stop(3, silent, 0.0, container=True)
+    with pytest.raises(StepFailed, match="returned fmi2Fatal"):
+        discard_stop(4, discarded, 0.0, container=True)
+    assert discard_stop(2, [(1, "a warning"), (2, "left its range")], 0.25) == Stop(0.25, "left its range")
 
 
 def test_command_exit_status(fmu_dir, tmp_path, capsys):
