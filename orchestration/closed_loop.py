@@ -197,8 +197,8 @@ class ClosedLoop:
     def reconcile(self, t: float, s: np.ndarray, mode: Mode) -> Mode:
         """`mode` made consistent with the state at t, after a jump of the trajectory or its rates: a
         held sign that no longer matches e_i becomes sgn(e_i) (sgn(e_dot_i) where e_i = 0); a sliding
-        joint whose e_i or e_dot_i jumped off zero (`SURFACE_TOLERANCE`), or whose equivalent torque is out of range, leaves
-        its surface."""
+        joint whose e_i or e_dot_i jumped off zero (`SURFACE_TOLERANCE`) or whose equivalent torque
+        is out of range leaves its surface."""
         if not self.switching:
             return mode
         e, e_dot = self.controller_inputs(t, s)[:2]

@@ -15,17 +15,17 @@ limit) and restarted at every event of the switching term.
 
 Switching term (proposed law with the paper's sgn, eq. 8). A plain ODE solver cannot integrate
 Kp sgn(e): the right-hand side jumps at e_i = 0, and because e is a position the loop chatters
-about e_i = 0 (with the paper's data, joint 2 from t ~ 4 ms on, with half periods falling from
-about 1e-5 s towards 1e-6 s and amplitudes towards 1e-7 rad), where a step-size controller stalls.
-The engine treats the loop as a Filippov system (see `closed_loop`): it holds the sign between
-events e_i = 0, located on the solver's dense output (regula falsi), flips it at each crossing,
-and when joint i chatters faster than `CHATTER_INTERVAL` (half period) with an amplitude below
-`CHATTER_AMPLITUDE`, puts it on its sliding surface with the equivalent torque (the Filippov
-solution, the limit of that chattering as it shrinks; it differs from the chattering motion by
-about its amplitude in e_i and averages out its rate oscillation) until that torque leaves the
-range of the term. Slower switching (joint 1 of the paper's case 1 settles into a relay cycle of
-about 1 ms) is integrated event by event. A smooth law (Lewis's, or a boundary layer phi > 0)
-has no events.
+about e_i = 0 with shrinking half periods and amplitudes (with the paper's case 1 and alpha = 0:
+joint 2 within milliseconds, at microseconds and below 1e-5 rad; joint 1 in a relay cycle of about
+1 ms that tightens over the first second), where a step-size controller stalls. The engine
+treats the loop as a Filippov system (see `closed_loop`): it holds the sign between events
+e_i = 0, located on the solver's dense output (regula falsi), flips it at each crossing, and when
+joint i chatters faster than `CHATTER_INTERVAL` (half period; 5 kHz and more, above the arm's
+modes) with an amplitude below `CHATTER_AMPLITUDE`, puts it on its sliding surface with the
+equivalent torque until that torque leaves the range of the term. The sliding motion is the
+Filippov solution, the limit of the chattering as it shrinks; it differs from the chattering
+motion by about the chattering's amplitude in e_i, and averages out its rate and torque
+oscillations. A smooth law (Lewis's, or a boundary layer phi > 0) has no events.
 
 Output and statuses. Rows are written on the co-simulation's output grid (dense output). The
 run ``diverged`` when the state leaves the plant's sane range (the rule of the plant FMU:
@@ -58,7 +58,7 @@ RTOL = 1e-6
 ATOL = 1e-8
 #: Chattering of joint i about e_i = 0 faster than this half period (s) and smaller than this
 #: amplitude (rad) is replaced by the sliding motion (see the module docstring).
-CHATTER_INTERVAL = 1e-5
+CHATTER_INTERVAL = 1e-4
 CHATTER_AMPLITUDE = 1e-5
 #: Events are located to this time resolution (s).
 EVENT_RESOLUTION = 1e-14
