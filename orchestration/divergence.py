@@ -9,9 +9,13 @@ Two pieces of evidence are weighed for a run that diverged in co-simulation:
   holding a signal over a step is like explicit Euler on that loop, which is unstable when
   h > 2 / |lambda_max|.
 
-Verdicts: ``arm`` (the monolithic run diverges too, at a similar time), ``co-simulation`` (the
-monolithic run stays bounded up to the stop time and h > 2 / |lambda_max|), otherwise
-``undetermined``; each comes with the reason in words.
+Verdicts, each with the reason in words:
+
+* ``arm``: the monolithic run diverges too, at a similar time;
+* ``co-simulation``: h > 2 / |lambda_max| and the monolithic run stays bounded up to the stop
+  time, or diverges too but only well after the co-simulation (the coupling's divergence comes
+  first; the arm's own one is then part of the evidence, for the claims about stability);
+* ``undetermined``: anything else.
 """
 from __future__ import annotations
 
@@ -22,8 +26,8 @@ from .master import COMPLETED, DIVERGED
 ARM, COSIMULATION, UNDETERMINED = "arm", "co-simulation", "undetermined"
 #: Two divergence times are similar when they differ by at most this fraction of the later one...
 SIMILAR_TIME_RTOL = 0.25
-#: ...or by at most this many seconds (divergences right after the start).
-SIMILAR_TIME_ATOL = 0.05
+#: ...or by at most this many communication steps (divergences right after the start).
+SIMILAR_TIME_STEPS = 10
 
 
 def stability_step_limit(eigenvalue: Optional[float]) -> Optional[float]:
@@ -31,8 +35,8 @@ def stability_step_limit(eigenvalue: Optional[float]) -> Optional[float]:
     return None if eigenvalue is None or eigenvalue == 0 else 2.0 / abs(eigenvalue)
 
 
-def similar_times(t1: float, t2: float) -> bool:
-    return abs(t1 - t2) <= max(SIMILAR_TIME_RTOL * max(t1, t2), SIMILAR_TIME_ATOL)
+def similar_times(t1: float, t2: float, step: float) -> bool:
+    return abs(t1 - t2) <= max(SIMILAR_TIME_RTOL * max(t1, t2), SIMILAR_TIME_STEPS * step)
 
 
 def classify(cosim: Dict[str, object], monolithic: Optional[Dict[str, object]],
@@ -58,10 +62,14 @@ def classify(cosim: Dict[str, object], monolithic: Optional[Dict[str, object]],
         mono = "no monolithic run"
     elif monolithic["status"] == DIVERGED:
         t_mono = float(monolithic["t_end"])
-        similar = similar_times(t_mono, t_cosim)
+        similar = similar_times(t_mono, t_cosim, step)
         mono = (f"the monolithic run diverges too, at t = {t_mono:g} s "
                 f"({'similar to' if similar else 'unlike'} the co-simulation's t = {t_cosim:g} s)")
-        verdict = ARM if similar else UNDETERMINED
+        if similar:
+            verdict = ARM
+        elif t_mono > t_cosim and unstable_hold:
+            verdict = COSIMULATION
+            mono += ", so the co-simulation diverges long before the arm does"
     elif monolithic["status"] == COMPLETED:
         mono = f"the monolithic run stays bounded up to its stop time {float(monolithic['t_end']):g} s"
         verdict = COSIMULATION if unstable_hold else UNDETERMINED

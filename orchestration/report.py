@@ -4,7 +4,10 @@ Each claim is checked run by run from the numbers in the entries of `reproduce` 
 of `metrics` plus ``t_rest``, ``deflection``, ``divergence``, ``zeros``); a run gives ``pass``,
 ``fail`` or ``n/a`` with the numbers in words. A claim is *not reproduced* when some run fails
 it, else *not assessable* when some run cannot say (it diverged, or it is too short to show the
-behaviour after the desired trajectory comes to rest), else *reproduced*.
+behaviour after the desired trajectory comes to rest), else *reproduced*. Each claim is read twice:
+on the co-simulation runs, and on the reference runs (`reference_run`), where a co-simulation that
+did not complete is replaced by the monolithic run of the same scenario, the loop without the
+coupling; a divergence of a monolithic run counts against the stability claim.
 
 Asymptotic claims (1-4) are read on the last quarter of the run (the tail window of `metrics`),
 which must start after the desired trajectory has come to rest, so the tail shows the settled
@@ -31,6 +34,7 @@ ZERO_TIP_ERROR = 1e-3
 SMALL_TIP_ERROR = 0.05
 VIBRATION_DECAY = 0.1
 PASS, FAIL, NA = "pass", "fail", "n/a"
+MONOLITHIC = "monolithic"
 REPRODUCED, NOT_REPRODUCED, NOT_ASSESSABLE = "reproduced", "not reproduced", "not assessable"
 
 Entry = Mapping[str, object]
@@ -57,10 +61,18 @@ def _ended(entry: Entry) -> str:
     return f"{entry['status']} at t = {entry['t_end']:g} s"
 
 
+def _is_monolithic(entry: Entry) -> bool:
+    return entry.get("engine") == MONOLITHIC
+
+
+def _the_run(entry: Entry) -> str:
+    return "the monolithic run" if _is_monolithic(entry) else "the run"
+
+
 def _not_settled(entry: Entry) -> Optional[str]:
     """Why the tail of `entry` cannot show settled behaviour, or None when it can."""
     if entry["status"] != COMPLETED:
-        return f"the run {_ended(entry)}"
+        return f"{_the_run(entry)} {_ended(entry)}"
     tail_from = TAIL_FRACTION * float(entry["t_end"])   # the runs start at t = 0
     if entry.get("t_rest") is None:
         return f"the desired trajectory still moves at the end of the run (t = {entry['t_end']:g} s)"
@@ -120,13 +132,15 @@ def _check_vibration(entry: Entry) -> Tuple[str, str]:
 def _check_stable(entry: Entry) -> Tuple[str, str]:
     status = entry["status"]
     if status == COMPLETED:
-        return PASS, f"bounded up to the stop time t = {entry['t_end']:g} s"
+        return PASS, f"{_the_run(entry)} is bounded up to the stop time t = {entry['t_end']:g} s"
+    if status == DIVERGED and _is_monolithic(entry):
+        return FAIL, f"the loop itself diverges: the monolithic run diverges at t = {entry['t_end']:g} s"
     if status == DIVERGED:
         evidence = entry.get("divergence")
         cls = evidence["classification"] if evidence else None
         text = f"diverged at t = {entry['t_end']:g} s; divergence classified '{cls or 'not examined'}'"
         return (FAIL if cls == ARM else NA), text
-    return NA, f"the run {_ended(entry)}"
+    return NA, f"{_the_run(entry)} {_ended(entry)}"
 
 
 def _is_proposed(alpha_test: Callable[[float], bool]) -> Callable[[Entry], bool]:
@@ -163,14 +177,33 @@ def combine(outcomes: Sequence[str]) -> str:
     return REPRODUCED
 
 
+def reference_run(entry: Entry) -> Entry:
+    """The run that best measures the loop of `entry`: the co-simulation itself unless it did not
+    complete and the monolithic run of the same scenario exists (then that run, engine "monolithic")."""
+    monolithic = (entry.get("divergence") or {}).get("monolithic") or {}
+    if entry["status"] == COMPLETED or not monolithic.get("available"):
+        return entry
+    return {**{k: entry[k] for k in ("name", "case", "controller", "alpha")}, **monolithic, "engine": MONOLITHIC}
+
+
+def _assess(claim: Claim, entries: Sequence[Entry]) -> Tuple[List[Dict[str, str]], str]:
+    runs = [{"name": e["name"], "engine": e.get("engine", "cosim"), "outcome": outcome, "measured": text}
+            for e in entries if claim.applies(e) for outcome, text in [claim.check(e)]]
+    return runs, combine([r["outcome"] for r in runs])
+
+
 def assess_claims(entries: Sequence[Entry]) -> List[Dict[str, object]]:
-    """Every claim with its runs' outcomes and its verdict."""
+    """Every claim with its runs' outcomes and its verdict, read on the co-simulation runs
+    (``runs``, ``verdict``) and on the reference runs of `reference_run` (``reference_runs``,
+    ``reference_verdict``: a co-simulation that diverged replaced by its monolithic run)."""
+    references = [reference_run(e) for e in entries]
     assessed = []
     for claim in CLAIMS:
-        runs = [{"name": e["name"], "outcome": outcome, "measured": text}
-                for e in entries if claim.applies(e) for outcome, text in [claim.check(e)]]
+        runs, verdict = _assess(claim, entries)
+        reference_runs, reference_verdict = _assess(claim, references)
         assessed.append({"number": claim.number, "paper": claim.paper, "measure": claim.measure,
-                         "runs": runs, "verdict": combine([r["outcome"] for r in runs])})
+                         "runs": runs, "verdict": verdict,
+                         "reference_runs": reference_runs, "reference_verdict": reference_verdict})
     return assessed
 
 
@@ -194,10 +227,12 @@ def _metrics_table(entries: Sequence[Entry]) -> List[str]:
              "| peak torque (N m) | peak mode (m) | figures |",
              "|---|---|---|---|---|---|---|---|---|"]
     for e in entries:
-        name = f"[{e['name']}]({e['results_csv']})" if e.get("results_csv") else e["name"]
+        label = f"{e['name']} (monolithic)" if _is_monolithic(e) else e["name"]
+        name = f"[{label}]({e['results_csv']})" if e.get("results_csv") else label
         lines.append(f"| {name} | {e['status']} | {_fmt(e.get('t_end'))} | {_fmt(e.get('t_invalid'))} "
                      f"| {_fmt(e.get('rms_tip_error'))} | {_fmt(e.get('tail_max_tip_error'))} "
-                     f"| {_fmt(e.get('peak_torque'))} | {_fmt(e.get('peak_mode'))} | {_figures_of(e['name'])} |")
+                     f"| {_fmt(e.get('peak_torque'))} | {_fmt(e.get('peak_mode'))} "
+                     f"| {'' if _is_monolithic(e) else _figures_of(e['name'])} |")
     return lines
 
 
@@ -272,7 +307,13 @@ def _claims_section(claims: Sequence[Mapping[str, object]]) -> List[str]:
         lines += [f"### Claim {c['number']}: {c['verdict']}", "", f"- Paper: {c['paper']}",
                   f"- Measured: {c['measure']}."]
         lines += [f"  - {r['name']}: {r['outcome']} - {r['measured']}" for r in c["runs"]]
-        lines += [f"- Verdict: **{c['verdict']}**", ""]
+        lines += [f"- Verdict: **{c['verdict']}**"]
+        substituted = [r for r in c["reference_runs"] if r["engine"] == MONOLITHIC]
+        if substituted:
+            lines += ["- With the monolithic run in place of each co-simulation that did not complete:"]
+            lines += [f"  - {r['name']} (monolithic): {r['outcome']} - {r['measured']}" for r in substituted]
+            lines += [f"- Verdict on these reference runs: **{c['reference_verdict']}**"]
+        lines += [""]
     return lines
 
 
@@ -285,10 +326,16 @@ def render(summary: Mapping[str, object]) -> str:
              "tip error = y_d - y_tip with the true tip angle y_tip = theta + d / l; tail = last quarter of "
              "the run; t_invalid = first time |d|/l passed the small-deflection bound of the model.", "",
              "## Metrics", ""] + _metrics_table(entries)
+    monolithic = [r for r in map(reference_run, entries) if _is_monolithic(r)]
+    if monolithic:
+        lines += ["", "Monolithic runs (the loop as one ODE under a stiff solver, no sample-and-hold) of the "
+                  "scenarios whose co-simulation did not complete:", ""] + _metrics_table(monolithic)
     lines += ["", "## Claims of the paper against this run", "",
               "Verdicts are computed from the numbers above: a claim is not reproduced when a run contradicts "
               "it, not assessable when a run cannot show it (it diverged, or ended before the desired "
-              "trajectory came to rest early enough for its last quarter to show the settled behaviour).", ""]
+              "trajectory came to rest early enough for its last quarter to show the settled behaviour). "
+              "Where a co-simulation did not complete, the claim is also read on the monolithic run of the "
+              "same scenario.", ""]
     lines += _claims_section(summary["claims"])
     lines += ["## Runs that did not complete", ""] + _unfinished_section(entries)
     lines += ["", "## Zeros of the linearised output y = theta + alpha d / l", "",

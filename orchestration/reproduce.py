@@ -8,7 +8,8 @@ Layout of the output directory DIR:
   under the monolithic engine, when that engine is installed);
 * ``DIR/fig2.png`` .. ``fig9.png`` (`figures`), ``DIR/report.md`` (`report`);
 * ``DIR/metrics.json``: {"settings", "scenarios": [per run: its metrics, ``results_csv`` relative
-  to DIR, ``t_rest``, ``deflection``, ``zeros`` and, if it diverged, ``divergence``], "claims"}.
+  to DIR, ``t_rest``, ``deflection``, ``zeros`` and, if it diverged, ``divergence`` (with the
+  monolithic run's metrics, ``t_rest`` and ``deflection``)], "claims"}.
 
 The runs go to a pool of worker processes started with "spawn", so each loads its own FMUs
 (pythonfmu keeps one Python state per process); the FMU files are found or built once, before.
@@ -19,6 +20,7 @@ import argparse
 import concurrent.futures as futures
 import importlib
 import importlib.util
+import json
 import multiprocessing
 import os
 import signal
@@ -45,8 +47,8 @@ REPORT_MD = "report.md"
 MONOLITHIC_DIR = "monolithic"
 MONOLITHIC_MODULE = f"{__package__}.monolithic"
 #: What the summary keeps of the monolithic run's metrics (all of them are in its own metrics.json).
-MONOLITHIC_SUMMARY = ("status", "t_end", "message", "t_invalid", "rms_tip_error", "tail_max_tip_error",
-                      "wall_time_s")
+MONOLITHIC_SUMMARY = ("engine", "status", "t_end", "stop_time", "step", "message", "t_invalid", "rms_tip_error",
+                      "tail_max_tip_error", "tail_max_output_error", "peak_torque", "peak_mode", "wall_time_s")
 #: Status of a scenario that was never run (the batch was interrupted before it started).
 NOT_RUN = "not run"
 CLI_DESCRIPTION = ("Run every case of the paper's section 5 in parallel processes (DIR/<run>/results.csv and "
@@ -81,8 +83,17 @@ def _cosim_task(scenario: Scenario, out_dir: Path, fmus: Mapping[str, Path]) -> 
 
 def _evidence_task(scenario: Scenario, cosim: Dict[str, object], out_dir: Path,
                    fmus: Mapping[str, Path]) -> Dict[str, object]:
-    """Monolithic run and loop eigenvalue of a scenario whose co-simulation diverged, and the verdict."""
     _started.put(_task_label(EVIDENCE, scenario.name))
+    return divergence_evidence(scenario, cosim, out_dir, fmus)
+
+
+def divergence_evidence(scenario: Scenario, cosim: Dict[str, object], out_dir: Path,
+                        fmus: Optional[Mapping[str, Path]]) -> Dict[str, object]:
+    """Monolithic run and loop eigenvalue of a scenario whose co-simulation diverged, and the verdict.
+
+    The monolithic run goes to ``out_dir/monolithic``; with `fmus` None it is not run but read
+    from there (`reuse`).
+    """
     evidence: Dict[str, object] = {}
     monolithic = eigenvalue = None
     if importlib.util.find_spec(MONOLITHIC_MODULE) is None:
@@ -92,11 +103,15 @@ def _evidence_task(scenario: Scenario, cosim: Dict[str, object], out_dir: Path,
         module = importlib.import_module(MONOLITHIC_MODULE)
         mono_dir = out_dir / MONOLITHIC_DIR
         try:
-            monolithic = run_scenario(replace(scenario, engine="monolithic"), mono_dir, fmus=fmus, quiet=True)
+            if fmus is None:
+                monolithic = json.loads((mono_dir / METRICS_JSON).read_text())
+            else:
+                monolithic = run_scenario(replace(scenario, engine="monolithic"), mono_dir, fmus=fmus, quiet=True)
             evidence["monolithic"] = {"available": True,
                                       **{k: monolithic.get(k) for k in MONOLITHIC_SUMMARY},
                                       "results_csv": Path(scenario.name, MONOLITHIC_DIR, RESULTS_CSV).as_posix()}
         except Exception as error:  # recorded as evidence: one failed check must not end the batch
+            monolithic = None
             evidence["monolithic"] = {"available": False, "reason": f"the monolithic run failed: {error}"}
         try:
             eigenvalue = abs(float(module.loop_eigenvalue_estimate(scenario)))
@@ -120,6 +135,11 @@ class _Progress:
             print(f"[{time.monotonic() - self.wall0:6.0f} s] {text}", file=sys.stderr, flush=True)
 
 
+def _not_run(s: Scenario) -> Dict[str, object]:
+    return {"status": NOT_RUN, "stop_time": s.stop_time, "step": s.step, "case": s.case,
+            "controller": s.controller, "alpha": s.alpha}
+
+
 def run_all(scenarios: List[Scenario], out_dir: Path, fmus: Mapping[str, Path], workers: int,
             progress: _Progress) -> Dict[str, Dict[str, object]]:
     """Run every scenario, then the evidence of each diverged one; {name: entry}.
@@ -128,9 +148,7 @@ def run_all(scenarios: List[Scenario], out_dir: Path, fmus: Mapping[str, Path], 
     runs not yet started are dropped (status `NOT_RUN`), the running ones stop at the end of
     their step and keep what they computed.
     """
-    entries: Dict[str, Dict[str, object]] = {s.name: {"status": NOT_RUN, "stop_time": s.stop_time,
-                                                      "step": s.step, "case": s.case, "controller": s.controller,
-                                                      "alpha": s.alpha} for s in scenarios}
+    entries = {s.name: _not_run(s) for s in scenarios}
     context = multiprocessing.get_context("spawn")
     started = context.Queue()
     with futures.ProcessPoolExecutor(max_workers=max(1, min(workers, len(scenarios))), mp_context=context,
@@ -212,15 +230,41 @@ def deflection_evidence(csv_path: Path) -> Dict[str, object]:
                                              "tail_max": [float(v[tail].max()) for v in d]}}
 
 
-def reproduce(out_dir: Path, fmus: Mapping[str, Path], *, stop_time: float = DEFAULT_STOP_TIME,
+def stored_runs(scenarios: List[Scenario], out_dir: Path) -> Dict[str, Dict[str, object]]:
+    """The entries of `run_all` rebuilt from the runs already in `out_dir` (none is run again; the
+    divergence evidence is recomputed from the stored monolithic runs)."""
+    entries = {}
+    for s in scenarios:
+        path = out_dir / s.name / METRICS_JSON
+        if not path.is_file():
+            entries[s.name] = _not_run(s)
+            continue
+        entry = json.loads(path.read_text())
+        if (entry["stop_time"], entry["step"]) != (s.stop_time, s.step):
+            raise ConfigurationError(f"{path} is a run to t = {entry['stop_time']:g} s with step {entry['step']:g} s, "
+                                     f"not {s.stop_time:g} s and {s.step:g} s: pass its --stop-time and --step")
+        if entry["status"] == DIVERGED:
+            entry["divergence"] = divergence_evidence(s, entry, out_dir / s.name, None)
+        entries[s.name] = entry
+    return entries
+
+
+def reproduce(out_dir: Path, fmus: Optional[Mapping[str, Path]], *, stop_time: float = DEFAULT_STOP_TIME,
               step: float = DEFAULT_STEP, workers: Optional[int] = None, quiet: bool = True) -> Dict[str, object]:
-    """Run section 5 into `out_dir`, write the figures, DIR/metrics.json and DIR/report.md; the summary."""
+    """Run section 5 into `out_dir`, write the figures, DIR/metrics.json and DIR/report.md; the summary.
+
+    fmus None: run nothing, rebuild everything from the runs already in `out_dir` (`stored_runs`).
+    """
     out_dir = Path(out_dir)
     workers = workers or os.cpu_count() or 1
     progress = _Progress(quiet)
     scenarios = paper_scenarios(stop_time=stop_time, step=step)
-    progress.say(f"{len(scenarios)} runs to t = {stop_time:g} s, step {step:g} s, {workers} worker(s)")
-    entries = run_all(scenarios, out_dir, fmus, workers, progress)
+    if fmus is None:
+        progress.say(f"reading the runs in {out_dir}")
+        entries = stored_runs(scenarios, out_dir)
+    else:
+        progress.say(f"{len(scenarios)} runs to t = {stop_time:g} s, step {step:g} s, {workers} worker(s)")
+        entries = run_all(scenarios, out_dir, fmus, workers, progress)
     summary_entries = []
     for s in scenarios:
         entry = {"name": s.name, **entries[s.name], "zeros": zeros_summary(s)}
@@ -229,6 +273,9 @@ def reproduce(out_dir: Path, fmus: Mapping[str, Path], *, stop_time: float = DEF
             entry["results_csv"] = Path(s.name, RESULTS_CSV).as_posix()
             entry["metrics_json"] = Path(s.name, METRICS_JSON).as_posix()
             entry.update(deflection_evidence(csv_path))
+        monolithic = entry.get("divergence", {}).get("monolithic", {})
+        if monolithic.get("available") and (out_dir / monolithic["results_csv"]).is_file():
+            monolithic.update(deflection_evidence(out_dir / monolithic["results_csv"]))
         summary_entries.append(entry)
     summary = {"settings": {"stop_time": stop_time, "step": step, "workers": workers},
                "scenarios": summary_entries, "claims": report.assess_claims(summary_entries)}
@@ -254,6 +301,9 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
                         help="runs in parallel, one process each (default: the number of CPUs)")
     parser.add_argument("--fmus", type=Path, help="directory of <model>.fmu files to use instead of building them")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--reuse", action="store_true",
+                        help="run nothing: rebuild the evidence, figures, metrics.json and report.md from the runs "
+                             "already in --out (made with the same --stop-time and --step)")
     parser.set_defaults(handler=run_command)
     return parser
 
@@ -264,8 +314,10 @@ def run_command(args) -> int:
     ConfigurationError propagates to the caller."""
     if args.workers < 1:
         raise ConfigurationError(f"--workers must be at least 1, not {args.workers}")
-    summary = reproduce(args.out, find_fmus(args.fmus), stop_time=args.stop_time, step=args.step,
-                        workers=args.workers, quiet=args.quiet)
+    if args.reuse and args.fmus:
+        raise ConfigurationError("--reuse runs nothing, so it takes no --fmus")
+    summary = reproduce(args.out, None if args.reuse else find_fmus(args.fmus), stop_time=args.stop_time,
+                        step=args.step, workers=args.workers, quiet=args.quiet)
     statuses = {entry["status"] for entry in summary["scenarios"]}
     for claim in summary["claims"]:
         print(f"claim {claim['number']}: {claim['verdict']} - {claim['paper']}")

@@ -17,6 +17,7 @@ from orchestration import divergence, figures, report, reproduce
 from orchestration.master import COMPLETED, DIVERGED, Outcome
 from orchestration.recorder import CsvRecorder
 from orchestration.scenarios import make_scenario, paper_scenarios
+from orchestration.system import ConfigurationError
 from orchestration.zeros import linearise, plant_setup, rosenbrock_pencil, scenario_zeros, transmission_zeros
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -51,6 +52,17 @@ def test_reproduce_writes_runs_figures_summary_and_report(fmu_dir, tmp_path, cap
     for claim in summary["claims"]:
         assert f"### Claim {claim['number']}: {claim['verdict']}" in text
     assert "claim 1:" in capsys.readouterr().out
+
+    # --reuse rebuilds the same summary from the stored runs, and refuses runs of another horizon
+    (out / reproduce.REPORT_MD).unlink()
+    args = parser.parse_args(["reproduce", "--out", str(out), "--stop-time", "0.005", "--reuse", "--quiet"])
+    assert args.handler(args) == 0
+    again = json.loads((out / reproduce.SUMMARY_JSON).read_text())
+    assert again["claims"] == summary["claims"]
+    assert (out / reproduce.REPORT_MD).read_text() == text
+    args = parser.parse_args(["reproduce", "--out", str(out), "--stop-time", "0.01", "--reuse", "--quiet"])
+    with pytest.raises(ConfigurationError, match="--stop-time"):
+        args.handler(args)
 
 
 def _entry(name, controller="proposed", alpha=1.0, status="completed", t_end=20.0, tail=(1e-4, 2e-4),
@@ -88,6 +100,20 @@ def test_claim_verdicts_follow_the_numbers():
     arm = dict(cosim, divergence={"classification": divergence.ARM, "reason": "..."})
     assert _verdicts([arm])[5]["verdict"] == report.NOT_REPRODUCED
 
+    # the claims are also read on the monolithic run of a co-simulation that diverged
+    bounded = {"available": True, "engine": "monolithic", "status": "completed", "t_end": 20.0, "stop_time": 20.0,
+               "step": 1e-4, "tail_max_tip_error": [1e-10, 1e-10], "t_rest": 4.713,
+               "deflection": {"peak": [0.3, 0.1], "tail_max": [1e-9, 1e-9]}}
+    lewis = _entry("l1", controller="lewis", status="diverged", t_end=1e-4,
+                   divergence={"classification": divergence.COSIMULATION, "reason": "...", "monolithic": bounded})
+    claim2 = _verdicts([lewis])[2]
+    assert claim2["verdict"] == report.NOT_ASSESSABLE
+    assert claim2["reference_verdict"] == report.NOT_REPRODUCED      # the monolithic run eliminates the error
+    assert claim2["reference_runs"][0]["engine"] == "monolithic"
+    unbounded = dict(lewis, divergence=dict(lewis["divergence"], monolithic=dict(bounded, status="diverged", t_end=0.04)))
+    assert _verdicts([unbounded])[5]["reference_verdict"] == report.NOT_REPRODUCED
+    assert "diverges at t = 0.04 s" in _verdicts([unbounded])[5]["reference_runs"][0]["measured"]
+
     # too short for its last quarter to follow the desired trajectory's coming to rest
     short = _entry("p1", t_end=5.0, tail=(1e-5, 1e-5))
     assert _verdicts([short])[1]["verdict"] == report.NOT_ASSESSABLE
@@ -99,6 +125,13 @@ def test_divergence_classification():
     assert divergence.classify(cosim, {"status": "diverged", "t_end": 8.5}, None)["classification"] == divergence.ARM
     unlike = divergence.classify(cosim, {"status": "diverged", "t_end": 2.0}, 5000.0)
     assert unlike["classification"] == divergence.UNDETERMINED and "unlike" in unlike["reason"]
+    # the co-simulation diverges in its first step, the arm only 400 steps later: the hold came first
+    first_step = dict(cosim, t_end=1e-3)
+    later = {"status": "diverged", "t_end": 0.4}
+    assert divergence.classify(first_step, later, 5000.0)["classification"] == divergence.COSIMULATION
+    assert divergence.classify(first_step, later, 500.0)["classification"] == divergence.UNDETERMINED
+    assert divergence.classify(first_step, {"status": "diverged", "t_end": 5e-3}, None)["classification"] \
+        == divergence.ARM     # 4 steps apart
     bounded = {"status": "completed", "t_end": 20.0}
     fast = divergence.classify(cosim, bounded, 5000.0)   # 2 / 5000 = 4e-4 s < 1e-3 s
     assert fast["classification"] == divergence.COSIMULATION
