@@ -320,7 +320,9 @@ def run_command(args) -> int:
                         step=args.step, workers=args.workers, quiet=args.quiet)
     statuses = {entry["status"] for entry in summary["scenarios"]}
     for claim in summary["claims"]:
-        print(f"claim {claim['number']}: {claim['verdict']} - {claim['paper']}")
+        reference = (f" (on the reference runs: {claim['reference_verdict']})"
+                     if claim["reference_runs"] != claim["runs"] else "")
+        print(f"claim {claim['number']}: {claim['verdict']}{reference} - {claim['paper']}")
     print(f"wrote {args.out / REPORT_MD}")
     if INTERRUPTED in statuses or NOT_RUN in statuses:
         return EXIT_INTERRUPTED
