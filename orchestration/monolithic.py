@@ -6,12 +6,16 @@ sample-and-hold, by a stiff integrator on the closed-loop ODE of `closed_loop.Cl
 
 Integrator. The loop is stiff (the arm's light coordinate, smallest eigenvalue of M about
 1e-4 kg m^2, against the joint stiffness and damping, and for Lewis's law against the gain
-Kv + Kz (||Z|| + Zm) = 110 N m s / rad: eigenvalues up to about 1e6 1/s, see
-`loop_eigenvalue_estimate`), so an implicit method is used: scipy's LSODA by default (BDF for
-stiff stretches with a finite-difference Jacobian), ``Radau`` and ``BDF`` selectable through
-`METHODS`; tolerances `RTOL`, `ATOL`. The integration is split at the trajectory's switch time
-t_switch (the derivatives of y_d jump there; the segment before it sees the trajectory's left
-limit) and restarted at every event of the switching term.
+Kv + Kz (||Z|| + Zm) = 110 N m s / rad: eigenvalues up to about 5e5 1/s, see
+`loop_eigenvalue_estimate`), so implicit methods of scipy are used, with finite-difference
+Jacobians: ``LSODA`` (BDF when stiff) for a law with a switching term, which restarts the
+integration at every event and LSODA restarts cheaply (no Jacobian to form at a restart),
+``Radau`` (order 5) for a smooth law; either can be chosen (`METHODS`). On the paper's cases,
+at the tolerances `RTOL`, `ATOL`, these were the fastest (three times faster than Radau and BDF
+with the switching term; faster than LSODA and BDF, and more accurate, without), with angles
+within about 1e-5 rad of a run at tolerances a hundred times tighter. The integration is split
+at the trajectory's switch time t_switch (the derivatives of y_d jump there; the segment before
+it sees the trajectory's left limit) and restarted at every event of the switching term.
 
 Switching term (proposed law with the paper's sgn, eq. 8). A plain ODE solver cannot integrate
 Kp sgn(e): the right-hand side jumps at e_i = 0, and because e is a position the loop chatters
@@ -41,7 +45,7 @@ unstable beyond about h = 2 / |lambda_max|).
 from __future__ import annotations
 
 import math
-from typing import List, Mapping, Tuple
+from typing import List, Mapping, Optional, Tuple
 
 import numpy as np
 from scipy.integrate import BDF, LSODA, Radau
@@ -53,7 +57,8 @@ from .system import plan_system
 from .zeros import linearise
 
 METHODS = {"LSODA": LSODA, "BDF": BDF, "Radau": Radau}
-DEFAULT_METHOD = "LSODA"
+#: Method for a law with a switching term, and for a smooth law (see the module docstring).
+SWITCHING_METHOD, SMOOTH_METHOD = "LSODA", "Radau"
 RTOL = 1e-6
 ATOL = 1e-8
 #: Chattering of joint i about e_i = 0 faster than this half period (s) and smaller than this
@@ -69,7 +74,7 @@ class _Diverged(Exception):
 
 
 def simulate(scenario: Scenario, fmus: Mapping[str, object], sink, progress, stop: StopRequest,
-             method: str = DEFAULT_METHOD, rtol: float = RTOL, atol: float = ATOL) -> Outcome:
+             method: Optional[str] = None, rtol: float = RTOL, atol: float = ATOL) -> Outcome:
     """Run `scenario` as one ODE and write its rows to `sink` (the engine interface of `runner`).
 
     The FMU files are read for their model descriptions only (the co-simulation's column list and
@@ -89,6 +94,7 @@ def simulate(scenario: Scenario, fmus: Mapping[str, object], sink, progress, sto
     grid = [plan.start_time + k * scenario.step for k in range(0, n_steps + 1, every)]
     if len(grid) == 0 or n_steps % every:
         grid.append(plan.start_time + n_steps * scenario.step)
+    method = method or (SWITCHING_METHOD if loop.switching else SMOOTH_METHOD)
     run = _Run(loop, record, sink, progress, stop, grid, METHODS[method], rtol, atol)
     t_switch = float(slaves[TRAJECTORY].t_switch)
     outcome = run.execute([t_switch] if plan.start_time < t_switch < grid[-1] else [])
