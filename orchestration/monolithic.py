@@ -92,7 +92,7 @@ def simulate(scenario: Scenario, fmus: Mapping[str, object], sink, progress, sto
         constants[name] = float(slave.get_real([slave.value_reference(variable.name)])[0])
     sink.begin(plan.columns, constants)
     grid = [plan.start_time + k * scenario.step for k in range(0, n_steps + 1, every)]
-    if len(grid) == 0 or n_steps % every:
+    if n_steps % every:                  # the last point is written also off the output grid
         grid.append(plan.start_time + n_steps * scenario.step)
     method = method or (SWITCHING_METHOD if loop.switching else SMOOTH_METHOD)
     run = _Run(loop, record, sink, progress, stop, grid, METHODS[method], rtol, atol)
