@@ -309,12 +309,7 @@ class ClosedLoop:
         |d_i| / l_i above the plant's divergence_ratio), or None."""
         if not np.all(np.isfinite(s)):
             return "the state became non-finite"
-        ratio = self.model.outputs(s[:self.n_x], self.alpha).deflection_ratio
-        if np.any(ratio > self.divergence_ratio):
-            i = int(np.argmax(ratio))
-            return (f"|d[{i + 1}]| / l[{i + 1}] = {ratio[i]:.3g} exceeds divergence_ratio = "
-                    f"{self.divergence_ratio:g}")
-        return None
+        return self.model.divergence(s[:self.n_x], self.divergence_ratio)
 
     def recorder(self, columns: Sequence[str]) -> Callable[[float, np.ndarray, Mode], List[float]]:
         """A function (t, s, mode) -> the values of `columns` (the co-simulation's column names).

@@ -203,6 +203,20 @@ class ArmModel:
             tip_x=tip_x, tip_y=tip_y, deflection_ratio=np.abs(d) / length,
         )
 
+    def divergence(self, x, divergence_ratio):
+        """Why state x has left the sane range of the model, or None.
+
+        The range: a finite state whose tip deflection ratios |d_i| / l_i stay at or below
+        ``divergence_ratio``. Used by the plant FMU and the monolithic engine alike.
+        """
+        if not np.all(np.isfinite(x)):
+            return "the state became non-finite"
+        ratio = np.abs(self.tip_deflections(x)[0]) / np.asarray(self.params.l, float)
+        if np.any(ratio > divergence_ratio):
+            i = int(np.argmax(ratio))
+            return f"|d[{i + 1}]| / l[{i + 1}] = {ratio[i]:.3g} exceeds divergence_ratio = {divergence_ratio:g}"
+        return None
+
     def with_parameters(self, **changes):
         """A new model with some parameters changed."""
         return ArmModel(replace(self.params, **changes))

@@ -117,18 +117,12 @@ class FlexibleArm(FlexarmSlave):
             self.log(f"integration failed in [{t:.6g}, {t + h:.6g}] s: {failure}; state kept at t = {t:.6g} s",
                      Fmi2Status.discard)
             return False
-        if not np.all(np.isfinite(x)):
-            self.log(f"state became non-finite in [{t:.6g}, {t + h:.6g}] s; state kept at t = {t:.6g} s",
-                     Fmi2Status.discard)
+        reason = self.model.divergence(x, self.divergence_ratio)
+        if reason is not None:
+            self.log(f"diverged at t = {t + h:.6g} s: {reason}; state kept at t = {t:.6g} s", Fmi2Status.discard)
             return False
         out = self.model.outputs(x, self.alpha)
         ratio = out.deflection_ratio
-        if np.any(ratio > self.divergence_ratio):
-            i = int(np.argmax(ratio))
-            self.log(f"diverged at t = {t + h:.6g} s: |d[{i + 1}]| / l[{i + 1}] = {ratio[i]:.3g} exceeds "
-                     f"divergence_ratio = {self.divergence_ratio:g}; state kept at t = {t:.6g} s",
-                     Fmi2Status.discard)
-            return False
         self.x = x
         self._publish(out)
         if np.any(ratio > self.deflection_ratio_limit):
