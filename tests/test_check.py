@@ -145,6 +145,12 @@ def test_closed_loop_products_and_an_ssp_check(closed_loop):
     assert {row[name].status for name in CHECKS if name not in ("validate", "simulate")} == {NA}
 
 
+def test_every_closed_loop_fmu_and_ssp_passes(closed_loop):
+    """`flexarm check --all` on every paper case's closed-loop FMU and SSP package (short runs)."""
+    results = check_fmus(sorted(closed_loop.values()), stop_time=0.002)
+    assert passed(results), format_report(results)
+
+
 def test_a_diverging_paper_case_passes_stopped_by_its_discard(closed_loop):
     """Lewis's weights diverge in the first millisecond of case 1: the controller discards its step
     and says why; the closed-loop FMU (whose container returns the discard as fmi2Error) and the
