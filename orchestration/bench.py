@@ -353,8 +353,15 @@ def _reference(runs: List[Dict[str, object]]) -> Optional[float]:
                 None)
 
 
+def sweep_throughputs(fmus) -> Dict[str, float]:
+    """Runs per minute of `flexarm sweep` on local Dask clusters of 1 and 2 workers, and their ratio."""
+    from .sweep import sweep_throughput        # imports Dask: only when asked for
+    one, two = (sweep_throughput(n, fmus=fmus) for n in (1, 2))
+    return {"1_worker": one, "2_workers": two, "ratio": two / one}
+
+
 def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: bool = False, long: bool = False,
-              say: Callable[[str], None] = lambda line: None) -> Dict[str, object]:
+              say: Callable[[str], None] = lambda line: None, sweep: bool = False) -> Dict[str, object]:
     """Every measurement of the module docstring; the JSON-ready report."""
     fmus = find_fmus(fmu_dir)
     missing: List[str] = []
@@ -395,6 +402,9 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
         report["reproduce_s"] = reproduce_s
     if long:
         report["long_runs"] = long_runs(fmus, say)
+    if sweep:
+        say("sweep throughput")
+        report["sweep_runs_per_min"] = sweep_throughputs(fmus)
     return report
 
 
@@ -434,6 +444,10 @@ def format_report(report: Dict[str, object]) -> str:
               for part, seconds in p["parts_s"].items()]
     if "reproduce_s" in report:
         lines += ["", f"flexarm reproduce: {_g(report['reproduce_s'])} s"]
+    if "sweep_runs_per_min" in report:
+        t = report["sweep_runs_per_min"]
+        lines += ["", f"flexarm sweep: {_g(t['1_worker'])} runs/min with 1 worker, {_g(t['2_workers'])} with 2 "
+                      f"(ratio {_g(t['ratio'])})"]
     if "long_runs" in report:
         lines += ["", format_long_runs(report["long_runs"])]
     if report["missing"]:
@@ -448,6 +462,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the report as JSON")
     parser.add_argument("--quick", action="store_true", help="short runs, one repeat (seconds, for CI)")
     parser.add_argument("--reproduce", action="store_true", help="also time `flexarm reproduce`")
+    parser.add_argument("--sweep", action="store_true", help="also measure sweep throughput with 1 and 2 workers")
     parser.add_argument("--long", action="store_true", help="also run the long runs: 1000 s of each paper "
                         "scenario, energy of the free undamped arm over 1000 s with the plant's default and with tight "
                         "integrator tolerances (minutes)")
@@ -458,7 +473,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 def bench_command(args) -> int:
     settings = QUICK if args.quick else FULL
-    report = run_bench(settings, args.fmus, reproduce=args.reproduce, long=args.long,
+    report = run_bench(settings, args.fmus, reproduce=args.reproduce, long=args.long, sweep=args.sweep,
                        say=lambda line: print(f"bench: {line}", file=sys.stderr, flush=True))
     print(format_report(report))
     if args.json is not None:

@@ -89,3 +89,10 @@ def test_median_of_keeps_the_median_run():
 
 def test_per_call_time_is_positive():
     assert _positive(per_call_us(lambda: sum(range(100)), seconds=0.001, repeats=3))
+
+
+def test_sweep_throughput_with_one_and_two_workers(fmu_dir):
+    from orchestration.bench import sweep_throughputs
+    rates = sweep_throughputs(fmu_dir)
+    assert rates["1_worker"] > 0 and rates["2_workers"] > 0
+    assert math.isclose(rates["ratio"], rates["2_workers"] / rates["1_worker"])
