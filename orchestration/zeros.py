@@ -18,15 +18,15 @@ G(s) = C (sI - A)^-1 B). Right-half-plane zeros (Re z > 0) mean the output is no
 """
 from __future__ import annotations
 
-import re
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Dict, List, Tuple
 
 import numpy as np
 import scipy.linalg
 
-from fmus.plant.arm_model import MAX_MODES, ArmModel, ArmParameters
+from fmus.plant.arm_model import ArmModel, ArmParameters
 
+from .closed_loop import configured_slaves
 from .scenarios import PLANT, Scenario
 
 #: Step of the central differences (the state is O(1) rad, m; the dynamics are smooth).
@@ -34,7 +34,6 @@ JACOBIAN_STEP = 1e-6
 #: A generalised eigenvalue (a, b) is finite when |b| > FINITE_RTOL |a|, i.e. |z| < 1 / FINITE_RTOL.
 FINITE_RTOL = 1e-9
 _START_STATE = ("theta0", "theta_dot0", "delta0", "delta_dot0")
-_INDEXED = re.compile(r"^(?P<base>\w+)(\[(?P<index>[\d,]+)\])?$")
 
 
 @dataclass(frozen=True)
@@ -49,32 +48,12 @@ class Linearisation:
 def plant_setup(scenario: Scenario) -> Tuple[ArmParameters, Dict[str, np.ndarray], float]:
     """(arm parameters, start-state arrays, alpha) of the plant instance of `scenario`.
 
-    Reads the plant's start values of the scenario (its case and overrides): parameters of
-    ``ArmParameters`` and the start-state parameters theta0, theta_dot0, delta0, delta_dot0.
+    The plant slave is configured with the scenario's values (its case and overrides) through its
+    validated setters, as the engines do (`closed_loop.configured_slaves`), and read back.
     """
-    params = ArmParameters()
-    per_link = {f.name: list(getattr(params, f.name)) for f in fields(params) if isinstance(getattr(params, f.name), tuple)}
-    scalars: Dict[str, float] = {}
-    state = {"theta0": np.zeros(2), "theta_dot0": np.zeros(2),
-             "delta0": np.zeros((2, MAX_MODES)), "delta_dot0": np.zeros((2, MAX_MODES))}
-    alpha = 1.0
-    for ref, text in scenario.values().items():
-        match = _INDEXED.match(ref.name)
-        if ref.instance != PLANT or not match:
-            continue
-        base, index = match["base"], match["index"]
-        value = float(text)
-        position = tuple(int(k) - 1 for k in index.split(",")) if index else ()
-        if base == "alpha":
-            alpha = value
-        elif base in state:
-            state[base][position] = value
-        elif base in per_link and len(position) == 1:
-            per_link[base][position[0]] = int(value) if base == "N" else value
-        elif hasattr(params, base) and not position:
-            scalars[base] = value
-    params = replace(params, **{k: tuple(v) for k, v in per_link.items()}, **scalars)
-    return params, state, alpha
+    plant = configured_slaves(scenario)[PLANT]
+    state = {name: np.array(getattr(plant, name), dtype=float) for name in _START_STATE}
+    return plant.model.params, state, float(plant.alpha)
 
 
 def _jacobian(function, at: np.ndarray) -> np.ndarray:
