@@ -2,8 +2,8 @@
 
 A sweep runs one base scenario (`scenarios.make_scenario`) many times with some run options or
 FMU parameters changed, one full co-simulation per run, and collects one row per run in
-``DIR/runs.csv``. ``flexarm sweep --plot DIR`` draws the metrics against the swept parameters
-(`sweep_plot`).
+``DIR/runs.csv``; when the runs are done it draws the metrics against the swept parameters
+(`sweep_plot`: PNG figures and ``DIR/summary.md``), which ``flexarm sweep --plot DIR`` redraws.
 
 Spec format (TOML)
 ------------------
@@ -570,11 +570,13 @@ def runs_to_do(spec: SweepSpec, runs: Sequence[SweepRun], out_dir: Path, resume:
 # -- progress -----------------------------------------------------------------------------------------
 
 class SweepProgress:
-    """One line on a terminal: runs done (of which failed) and remaining, elapsed time, estimate."""
+    """Runs done (of which failed) and remaining, elapsed time, estimate: one line redrawn on a
+    terminal, or one line per finished run into a log (`terminal` false)."""
 
-    def __init__(self, total: int, stream: Optional[TextIO] = None):
+    def __init__(self, total: int, stream: Optional[TextIO] = None, terminal: bool = True):
         self.stream = sys.stderr if stream is None else stream
         self.total = total
+        self.terminal = terminal
         self.done = self.failed = 0
         self._wall0 = time.monotonic()
 
@@ -587,15 +589,19 @@ class SweepProgress:
         elapsed = time.monotonic() - self._wall0
         left = self.total - self.done
         eta = f", ~{elapsed * left / self.done:.0f} s left" if self.done and left else ""
-        width = 30
-        filled = int(round(width * self.done / max(self.total, 1)))
-        self.stream.write(f"\rsweep [{'#' * filled}{'-' * (width - filled)}] {self.done}/{self.total} done, "
-                          f"{self.failed} failed, {left} remaining, {elapsed:.0f} s{eta} ")
+        counts = f"{self.done}/{self.total} done, {self.failed} failed, {left} remaining, {elapsed:.0f} s{eta}"
+        if self.terminal:
+            width = 30
+            filled = int(round(width * self.done / max(self.total, 1)))
+            self.stream.write(f"\rsweep [{'#' * filled}{'-' * (width - filled)}] {counts} ")
+        elif self.done:
+            self.stream.write(f"sweep: {counts}\n")
         self.stream.flush()
 
     def close(self) -> None:
-        self.stream.write("\n")
-        self.stream.flush()
+        if self.terminal:
+            self.stream.write("\n")
+            self.stream.flush()
 
 
 class NoSweepProgress:
@@ -712,7 +718,7 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, fmus: Mapping[str, Path], clien
     (out_dir / SPEC_COPY).write_text(spec.source)
     written = failed = 0
     if todo:
-        progress = SweepProgress(len(todo)) if ProgressBar.wanted(quiet) else NoSweepProgress()
+        progress = NoSweepProgress() if quiet else SweepProgress(len(todo), terminal=ProgressBar.wanted(quiet))
         if client is not None:
             written, failed = execute(todo, spec, out_dir, client, fmus, progress)
         else:
@@ -754,8 +760,9 @@ def sweep_throughput(n_workers: int, *, runs: Optional[int] = None, stop_time: f
 
 SWEEP_HELP = """\
 Writes DIR/runs.csv (one row per run: run id, status, message, settings, swept FMU variables,
-every metric of `flexarm run`), appended as runs finish, and DIR/sweep.toml (the spec).
---plot DIR writes PNG figures of the metrics against the swept parameters and DIR/summary.md.
+every metric of `flexarm run`), appended as runs finish, and DIR/sweep.toml (the spec); when
+the runs are done, PNG figures of the metrics against the swept parameters and DIR/summary.md.
+--plot DIR draws those again from the table in DIR (e.g. of an interrupted sweep).
 Spec format, cluster use and FMU files: see the docstring of orchestration.sweep
 (python -m pydoc orchestration.sweep) and the examples in examples/sweeps/."""
 
@@ -786,9 +793,7 @@ def command(args) -> int:
     if args.plot is not None:
         if args.spec is not None or args.out is not None:
             raise ConfigurationError("--plot DIR takes no SPEC and no --out")
-        from .sweep_plot import plot_sweep  # matplotlib is imported only to plot
-        for path in plot_sweep(args.plot):
-            print(f"wrote {path}")
+        _write_plots(args.plot)
         return EXIT_OK
     if args.spec is None or args.out is None:
         raise ConfigurationError("flexarm sweep needs SPEC and --out DIR (or --plot DIR)")
@@ -803,4 +808,12 @@ def command(args) -> int:
         return EXIT_INTERRUPTED
     print(f"{report.total} runs: {report.skipped} already done, {report.executed} run now "
           f"({report.failed} failed) in {report.wall_time_s:.0f} s; wrote {report.table}")
+    _write_plots(args.out)
     return EXIT_FAILED if report.failed else EXIT_OK
+
+
+def _write_plots(out_dir: Path) -> None:
+    """The figures and summary of `sweep_plot` (imported here: matplotlib is needed only to plot)."""
+    from .sweep_plot import plot_sweep
+    for path in plot_sweep(out_dir):
+        print(f"wrote {path}")

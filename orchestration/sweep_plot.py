@@ -3,9 +3,10 @@
 Reads ``DIR/sweep.toml`` (the axes) and ``DIR/runs.csv`` (`sweep`) and writes:
 
 * ``metrics_vs_<axis>.png`` for every numeric axis that varies: the tail tip error and the RMS
-  tip error of each link against that axis, one series per value of the categorical axes (e.g.
-  one per controller); completed runs are points (joined by lines when no other numeric axis
-  varies), runs that diverged or failed are crosses along the bottom edge;
+  tip error of each link against that axis, one curve per value of the categorical axes (e.g.
+  one per controller) and of the other numeric axes (e.g. one per alpha, up to `MAX_SERIES`
+  per group, else unjoined points) over the completed runs, and a strip below with the status
+  of every run (completed, diverged, failed) on each curve;
 * ``stability_map.png`` for the groups with two or more varying numeric axes: a grid over the
   first two, one panel per group, each cell coloured by the tail tip error of a completed run or
   marked ``div`` (diverged) or ``fail`` (failed, error, lost); when more axes vary, a cell
@@ -39,6 +40,8 @@ from .system import ConfigurationError  # noqa: E402
 SUMMARY_MD = "summary.md"
 MAP_PNG = "stability_map.png"
 MAX_TABLE_ROWS = 60
+#: Most curves one group gives in a plot against one axis (one per value of the other axes).
+MAX_SERIES = 6
 BOUNDED = ("completed",)
 FAILED_STATUSES = ("failed", "error", "lost", "interrupted")
 
@@ -87,39 +90,78 @@ def _varying(rows: Sequence[Dict[str, str]], axes: Sequence[PlotAxis]) -> List[P
     return [a for a in axes if len({row.get(a.column, "") for row in rows} - {""}) > 1]
 
 
+def _short(label: str) -> str:
+    """An axis label without its instance names, for legends: "controller.Kp[1]" -> "Kp[1]"."""
+    return re.sub(r"\b[A-Za-z_]\w*\.(?=[A-Za-z_])", "", label)
+
+
+def _series(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric: Sequence[PlotAxis],
+            categorical: Sequence[PlotAxis]) -> List[Tuple[str, List[Dict[str, str]], bool]]:
+    """The curves of a plot against `axis`: (label, rows, joined). A group whose other numeric axes
+    take at most `MAX_SERIES` combinations gives one joined curve per combination (e.g. one per
+    alpha in a plot against the payload); a group with more gives unjoined points. Labels are the
+    group's categorical values and the other axes' values, e.g. "proposed, cosim, alpha=0.5"."""
+    series = []
+    for rows in groups.values():
+        name = [rows[0].get(a.column, "") for a in categorical]
+        others = _varying(rows, [a for a in numeric if a != axis])
+        combinations: Dict[Tuple[str, ...], List[Dict[str, str]]] = {}
+        for row in rows:
+            combinations.setdefault(tuple(row.get(a.column, "") for a in others), []).append(row)
+        if len(combinations) > MAX_SERIES:
+            series.append((", ".join(name) or "all runs", rows, False))
+            continue
+        for values, members in sorted(combinations.items(), key=lambda item: [_number(v) or 0 for v in item[0]]):
+            label = ", ".join(name + [f"{_short(a.label)}={v}" for a, v in zip(others, values) if v != ""])
+            series.append((label or "all runs", members, True))
+    return series
+
+
 def _metrics_vs(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric: Sequence[PlotAxis],
-                path: Path) -> None:
-    fig, panels = plt.subplots(2, LINKS, figsize=(5 * LINKS, 7), sharex=True, squeeze=False)
+                categorical: Sequence[PlotAxis], path: Path) -> None:
+    """Tail and RMS tip errors of the completed runs per link against `axis`, and below them a
+    strip with the status of every run (one row per curve), since a run that diverged or failed
+    has no error over the whole time to show."""
+    curves = _series(axis, groups, numeric, categorical)
     metrics = [("tail_max_tip_error", "tail max |y_d - y_tip| (rad)"), ("rms_tip_error", "RMS tip error (rad)")]
-    for (metric, ylabel), row_panels in zip(metrics, panels):
-        for link, panel in enumerate(row_panels, start=1):
+    mosaic = [[f"{metric}[{link}]" for link in range(1, LINKS + 1)] for metric, _ in metrics] + [["status"] * LINKS]
+    fig, panels = plt.subplot_mosaic(mosaic, figsize=(5 * LINKS + 1, 8.5 + 0.22 * len(curves)), layout="constrained",
+                                     height_ratios=[3, 3, 0.6 + 0.25 * len(curves)])
+    styles = [(f"C{n % 10}", ("-", "--", ":")[n // 10 % 3]) for n in range(len(curves))]
+    for metric, ylabel in metrics:
+        for link in range(1, LINKS + 1):
+            panel = panels[f"{metric}[{link}]"]
             plotted: List[float] = []
-            for n, (name, rows) in enumerate(groups.items()):
-                colour = f"C{n}"
-                on_axis = [r for r in rows if _number(r.get(axis.column, "")) is not None]
-                points = sorted((_number(r[axis.column]), _number(r.get(f"{metric}[{link}]", "")))
-                                for r in on_axis if r["status"] in BOUNDED)
-                points = [(x, y) for x, y in points if y is not None]
+            for (name, rows, joined), (colour, line) in zip(curves, styles):
+                points = sorted((_number(r.get(axis.column, "")), _number(r.get(f"{metric}[{link}]", "")))
+                                for r in rows if r["status"] in BOUNDED)
+                points = [(x, y) for x, y in points if x is not None and y is not None]
                 if points:
-                    joined = not _varying(rows, [a for a in numeric if a != axis])
-                    panel.plot(*zip(*points), "o-" if joined else "o", color=colour, label=name, ms=4)
+                    panel.plot(*zip(*points), marker="o", ls=line if joined else "", color=colour, ms=4)
                     plotted += [y for _, y in points]
-                for marker, what, statuses in (("x", "diverged", ("diverged",)), ("v", "failed", FAILED_STATUSES)):
-                    xs = [_number(r[axis.column]) for r in on_axis if r["status"] in statuses]
-                    if xs:  # along the bottom edge: their metrics cover only the time they reached
-                        panel.plot(xs, [0.03 + 0.05 * n] * len(xs), marker, color=colour, ms=8, mew=2, ls="",
-                                   transform=panel.get_xaxis_transform(), clip_on=False, label=f"{name}: {what}")
             positive = [y for y in plotted if y > 0]
             if positive and max(positive) > 10 * min(positive):
                 panel.set_yscale("log")
             panel.set_title(f"link {link}")
             panel.set_ylabel(ylabel)
+            panel.set_xlabel(axis.coordinate)
             panel.grid(True, which="both", alpha=0.3)
-    for panel in panels[-1]:
-        panel.set_xlabel(axis.coordinate)
-    panels[0][0].legend(fontsize="small")
-    fig.suptitle(f"Tip errors against {axis.coordinate}")
-    fig.tight_layout()
+    strip = panels["status"]
+    for n, ((name, rows, _), (colour, _)) in enumerate(zip(curves, styles)):
+        for marker, statuses in (("o", BOUNDED), ("x", ("diverged",)), ("v", FAILED_STATUSES)):
+            xs = [x for x in (_number(r.get(axis.column, "")) for r in rows if r["status"] in statuses) if x is not None]
+            strip.plot(xs, [n] * len(xs), marker, color=colour, ms=7, mew=2, ls="")
+    xs = [x for _, rows, _ in curves for x in (_number(r.get(axis.column, "")) for r in rows) if x is not None]
+    margin = 0.05 * (max(xs) - min(xs)) if xs and max(xs) > min(xs) else 0.5
+    for panel in panels.values():
+        if xs:
+            panel.set_xlim(min(xs) - margin, max(xs) + margin)
+    strip.set_yticks(range(len(curves)), [name for name, _, _ in curves], fontsize="small")
+    strip.set_ylim(len(curves) - 0.5, -0.5)
+    strip.set_xlabel(axis.coordinate)
+    strip.set_title("every run: o completed, x diverged, v failed", fontsize="medium")
+    strip.grid(True, axis="x", alpha=0.3)
+    fig.suptitle(f"Tip errors of the runs that completed, against {axis.coordinate}")
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -237,13 +279,13 @@ def plot_sweep(out_dir: Path) -> List[Path]:
     categorical = [a for a in axes if not a.numeric]
     numeric = [a for a in _varying(rows, axes) if a.numeric]
     groups: Dict[str, List[Dict[str, str]]] = {}
-    for row in rows:
+    for row in sorted(rows, key=lambda r: _group_key(r, categorical)):   # groups in a fixed order
         groups.setdefault(_group_key(row, categorical), []).append(row)
 
     figures = []
     for axis in numeric:
         path = out_dir / f"metrics_vs_{_slug(axis.label)}.png"
-        _metrics_vs(axis, groups, numeric, path)
+        _metrics_vs(axis, groups, numeric, categorical, path)
         figures.append(path)
     maps = []
     for name, members in groups.items():

@@ -107,7 +107,7 @@ def test_spec_errors(text, message):
         sweep.expand(sweep.parse_spec(text))
 
 
-@pytest.mark.parametrize("name, runs", [("stability_map", 18), ("payload", 10)])
+@pytest.mark.parametrize("name, runs", [("stability_map", 60), ("payload", 40)])
 def test_example_specs_name_variables_and_values_the_fmus_accept(name, runs, fmu_dir):
     spec = sweep.load_spec(EXAMPLES / f"{name}.toml")
     expanded = sweep.expand(spec)
@@ -122,6 +122,18 @@ def test_progress_counts_done_failed_and_remaining():
     progress.update(failed=False)
     progress.update(failed=True)
     assert "2/3 done, 1 failed, 1 remaining" in out.getvalue().split("\r")[-1]
+
+
+def test_progress_into_a_log_writes_a_line_per_finished_run():
+    out = io.StringIO()
+    progress = sweep.SweepProgress(2, stream=out, terminal=False)
+    progress.draw()
+    progress.update(failed=False)
+    progress.update(failed=True)
+    progress.close()
+    assert "\r" not in out.getvalue()
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 2 and "1/2 done, 0 failed, 1 remaining" in lines[0] and "2/2 done, 1 failed" in lines[1]
 
 
 # -- runs on a cluster ------------------------------------------------------------------------------------
@@ -242,11 +254,13 @@ def test_command_resumes_a_finished_sweep_and_plots_it(compared_sweep, fmu_dir, 
     fmus_dir = next(iter(fmu_dir.values())).parent
     assert flexarm_sweep([str(tmp_path / "spec.toml"), "--out", str(sweep_dir), "--resume",
                           "--fmus", str(fmus_dir)]) == 0
-    assert "4 runs: 4 already done, 0 run now" in capsys.readouterr().out
+    written = capsys.readouterr().out
+    figure = sweep_dir / "metrics_vs_plant_m_p.png"
+    assert "4 runs: 4 already done, 0 run now" in written and str(figure) in written
+    figure.unlink()
 
     assert flexarm_sweep(["--plot", str(sweep_dir)]) == 0
     written = capsys.readouterr().out
-    figure = sweep_dir / "metrics_vs_plant_m_p.png"
     assert str(figure) in written and figure.read_bytes().startswith(b"\x89PNG")
     summary = (sweep_dir / "summary.md").read_text()
     assert "test sweep" in summary and "4 runs" in summary
@@ -277,3 +291,17 @@ def test_stability_map_of_a_two_axis_grid(compared_sweep, tmp_path):
 def test_sweep_throughput_is_a_rate(fmu_dir):
     rate = sweep.sweep_throughput(1, runs=1, stop_time=0.002, fmus=fmu_dir)
     assert 0 < rate < float("inf")
+
+
+def test_plots_against_one_axis_draw_a_curve_per_value_of_the_others():
+    from orchestration.sweep_plot import MAX_SERIES, PlotAxis, _series
+    payload = PlotAxis("plant.m_p", "plant.m_p", True, "plant.m_p")
+    alpha = PlotAxis("alpha", "alpha", True, "alpha")
+    rows = [{"alpha": str(a), "plant.m_p": str(m), "status": "completed"} for a in (0.5, 1.0) for m in (0.0, 0.05)]
+    controller = PlotAxis("controller", "controller", False, "controller")
+    rows = [dict(row, controller="proposed") for row in rows]
+    curves = _series(payload, {"controller=proposed": rows}, [payload, alpha], [controller])
+    assert [(label, len(members), joined) for label, members, joined in curves] == [
+        ("proposed, alpha=0.5", 2, True), ("proposed, alpha=1.0", 2, True)]
+    many = [{"alpha": str(a), "plant.m_p": "0.0", "status": "completed"} for a in range(MAX_SERIES + 1)]
+    assert _series(payload, {"all runs": many}, [payload, alpha], []) == [("all runs", many, False)]
