@@ -40,6 +40,8 @@ from .system import ConfigurationError  # noqa: E402
 SUMMARY_MD = "summary.md"
 MAP_PNG = "stability_map.png"
 MAX_TABLE_ROWS = 60
+#: Panels per row of the stability map.
+MAP_COLUMNS = 2
 #: Most curves one group gives in a plot against one axis (one per value of the other axes).
 MAX_SERIES = 6
 BOUNDED = ("completed",)
@@ -191,9 +193,13 @@ def _stability_map(maps: List[Tuple[str, PlotAxis, PlotAxis, List[Dict[str, str]
     errors = [e for e in errors if e is not None and e > 0]
     norm = LogNorm(min(errors), max(errors) if max(errors) > min(errors) else 10 * min(errors)) if errors else None
     colormap = plt.get_cmap("viridis")
-    fig, panels = plt.subplots(1, len(maps), figsize=(5.5 * len(maps) + 1, 4.8), squeeze=False,
-                               layout="constrained")
-    for panel, (name, x_axis, y_axis, rows) in zip(panels[0], maps):
+    columns = min(len(maps), MAP_COLUMNS)
+    rows_of_panels = math.ceil(len(maps) / columns)
+    fig, panels = plt.subplots(rows_of_panels, columns, figsize=(5.5 * columns + 1, 4.4 * rows_of_panels + 0.4),
+                               squeeze=False, layout="constrained")
+    for panel in panels.flat[len(maps):]:
+        panel.set_visible(False)
+    for panel, (name, x_axis, y_axis, rows) in zip(panels.flat, maps):
         xs = sorted({_number(r[x_axis.column]) for r in rows} - {None})
         ys = sorted({_number(r[y_axis.column]) for r in rows} - {None})
         for i, x in enumerate(xs):
@@ -223,7 +229,7 @@ def _stability_map(maps: List[Tuple[str, PlotAxis, PlotAxis, List[Dict[str, str]
         panel.set_title(name)
     if norm is not None:
         mappable = plt.cm.ScalarMappable(norm=norm, cmap=colormap)
-        fig.colorbar(mappable, ax=panels[0].tolist(), label="tail tip error (rad), bounded runs")
+        fig.colorbar(mappable, ax=panels.ravel().tolist(), label="tail tip error (rad), bounded runs")
     fig.suptitle("Bounded runs coloured by tail tip error; div = diverged (at t), fail = failed; "
                  "* = beyond the small-deflection range", fontsize=9)
     fig.savefig(path, dpi=120)
