@@ -1,9 +1,10 @@
 """Parameter sweeps of the paper's loop on a Dask cluster: ``flexarm sweep``.
 
 A sweep runs one base scenario (`scenarios.make_scenario`) many times with some run options or
-FMU parameters changed, one full co-simulation per run, and collects one row per run in
-``DIR/runs.csv``; when the runs are done it draws the metrics against the swept parameters
-(`sweep_plot`: PNG figures and ``DIR/summary.md``), which ``flexarm sweep --plot DIR`` redraws.
+FMU parameters changed, one full closed-loop run each (a co-simulation, or the monolithic engine
+where the spec sets ``engine``), and collects one row per run in ``DIR/runs.csv``; when the runs
+are done it draws the metrics against the swept parameters (`sweep_plot`: PNG figures and
+``DIR/summary.md``), which ``flexarm sweep --plot DIR`` redraws.
 
 Spec format (TOML)
 ------------------
