@@ -270,6 +270,21 @@ def test_command_resumes_a_finished_sweep_and_plots_it(compared_sweep, fmu_dir, 
         assert "flexarm: error:" in capsys.readouterr().err
 
 
+def test_command_runs_on_an_existing_scheduler(client, fmu_dir, tmp_path, capsys):
+    """--scheduler: the runs go to the workers of a cluster the command did not start."""
+    (tmp_path / "spec.toml").write_text(spec_text('"plant.m_p" = [0.0, 0.02]'))
+    fmus_dir = next(iter(fmu_dir.values())).parent
+    argv = [str(tmp_path / "spec.toml"), "--out", str(tmp_path / "sweep"), "--fmus", str(fmus_dir),
+            "--scheduler", client.scheduler.address, "--quiet"]
+    assert flexarm_sweep(argv) == 0
+    assert "2 runs: 0 already done, 2 run now (0 failed)" in capsys.readouterr().out
+    _, rows = sweep.read_table(tmp_path / "sweep" / sweep.RUNS_CSV)
+    assert sorted(row["status"] for row in rows) == ["completed", "completed"]
+    argv[argv.index("--out") + 1] = str(tmp_path / "other")
+    assert flexarm_sweep(argv + ["--workers", "2"]) == cli.EXIT_CONFIGURATION
+    assert "--workers sizes a local cluster" in capsys.readouterr().err
+
+
 def test_stability_map_of_a_two_axis_grid(compared_sweep, tmp_path):
     """A map needs two numeric axes varying per group: the table of a controller x alpha x m_p
     grid made from the compared sweep's rows with alpha written in."""
