@@ -2,13 +2,13 @@
 one, resume, failed runs as rows, the command line and the plots."""
 import csv
 import io
+import json
 import shutil
 from pathlib import Path
 
 import pytest
 
 from orchestration import cli, sweep
-from orchestration.runner import run_scenario
 from orchestration.system import ConfigurationError, plan_system
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "sweeps"
@@ -159,16 +159,22 @@ def rows_by_id(out_dir):
 
 
 def test_sweep_rows_equal_runs_made_one_by_one(compared_sweep, fmu_dir, tmp_path):
+    """Every row of the 2-worker sweep equals the metrics.json of the same run made with `flexarm run`."""
     spec, out_dir, report = compared_sweep
     header, rows = rows_by_id(out_dir)
     runs = sweep.expand(sweep.parse_spec(COMPARED_SPEC))
     assert report.total == 5 and report.executed == 5 and report.skipped == 0
     assert set(rows) == {r.run_id for r in sweep.expand(spec)}
     digest = sweep.manifest_digest(sweep.fmu_manifest(fmu_dir))
+    fmus_dir = next(iter(fmu_dir.values())).parent
     for run in runs:
-        metrics = run_scenario(run.scenario, tmp_path / run.run_id, fmus=fmu_dir)
+        out = tmp_path / run.run_id
+        argv = ["run", "--case", "2", "--controller", run.scenario.controller, "--stop-time", str(STOP_TIME),
+                "--set", f"plant.m_p={run.point['plant.m_p']}", "--fmus", str(fmus_dir), "--quiet", "--out", str(out)]
+        assert cli.main(argv) == cli.EXIT_OK
+        metrics = json.loads((out / "metrics.json").read_text())
         expected = sweep.table_row(run, metrics, digest)
-        assert set(expected) <= set(header), "a metric of run_scenario has no column"
+        assert set(expected) <= set(header), "a metric of flexarm run has no column"
         assert expected["status"] in ("completed", "diverged")
         for column in header:
             if column != "wall_time_s":
