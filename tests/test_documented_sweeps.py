@@ -10,7 +10,7 @@ from orchestration import sweep
 from orchestration.runner import run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-STUDIES = ("stability_map", "payload")
+STUDIES = ("stability_map", "payload", "learning_rates")
 #: Runs made again per table: the shortest ones of each engine (they diverge within a second).
 RERUNS_PER_ENGINE = 2
 #: Columns that describe how a run was made rather than what it computed.

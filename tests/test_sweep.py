@@ -107,7 +107,7 @@ def test_spec_errors(text, message):
         sweep.expand(sweep.parse_spec(text))
 
 
-@pytest.mark.parametrize("name, runs", [("stability_map", 60), ("payload", 40)])
+@pytest.mark.parametrize("name, runs", [("stability_map", 60), ("payload", 40), ("learning_rates", 60)])
 def test_example_specs_name_variables_and_values_the_fmus_accept(name, runs, fmu_dir):
     spec = sweep.load_spec(EXAMPLES / f"{name}.toml")
     expanded = sweep.expand(spec)
