@@ -32,6 +32,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 from matplotlib.colors import LogNorm  # noqa: E402
+from matplotlib.ticker import NullLocator  # noqa: E402
 
 from .scenarios import LINKS  # noqa: E402
 from .sweep import RUN_OPTIONS, RUNS_CSV, SPEC_COPY, SweepSpec, load_spec, read_table, variable_column  # noqa: E402
@@ -124,7 +125,8 @@ def _metrics_vs(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric
     """Tail and RMS tip errors of the completed runs per link against `axis`, and below them a
     strip with the status of every run (one row per curve), since a run that diverged or failed
     has no error over the whole time to show."""
-    curves = _series(axis, groups, numeric, categorical)
+    curves = [(name, rows, joined) for name, rows, joined in _series(axis, groups, numeric, categorical)
+              if any(_number(r.get(axis.column, "")) is not None for r in rows)]   # groups without this axis: none
     metrics = [("tail_max_tip_error", "tail max |y_d - y_tip| (rad)"), ("rms_tip_error", "RMS tip error (rad)")]
     mosaic = [[f"{metric}[{link}]" for link in range(1, LINKS + 1)] for metric, _ in metrics] + [["status"] * LINKS]
     fig, panels = plt.subplot_mosaic(mosaic, figsize=(5 * LINKS + 1, 8.5 + 0.22 * len(curves)), layout="constrained",
@@ -154,9 +156,15 @@ def _metrics_vs(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric
             xs = [x for x in (_number(r.get(axis.column, "")) for r in rows if r["status"] in statuses) if x is not None]
             strip.plot(xs, [n] * len(xs), marker, color=colour, ms=7, mew=2, ls="")
     xs = [x for _, rows, _ in curves for x in (_number(r.get(axis.column, "")) for r in rows) if x is not None]
-    margin = 0.05 * (max(xs) - min(xs)) if xs and max(xs) > min(xs) else 0.5
+    geometric = bool(xs) and min(xs) > 0 and max(xs) >= 10 * min(xs)   # e.g. gains at 1/4, 1, 4 times a value
     for panel in panels.values():
-        if xs:
+        if geometric:
+            panel.set_xscale("log")
+            panel.set_xlim(min(xs) / 1.3, max(xs) * 1.3)
+            panel.xaxis.set_minor_locator(NullLocator())
+            panel.set_xticks(sorted(set(xs)), [f"{x:g}" for x in sorted(set(xs))])
+        elif xs:
+            margin = 0.05 * (max(xs) - min(xs)) if max(xs) > min(xs) else 0.5
             panel.set_xlim(min(xs) - margin, max(xs) + margin)
     strip.set_yticks(range(len(curves)), [name for name, _, _ in curves], fontsize="small")
     strip.set_ylim(len(curves) - 0.5, -0.5)
