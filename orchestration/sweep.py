@@ -719,7 +719,7 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, fmus: Mapping[str, Path], clien
     (out_dir / SPEC_COPY).write_text(spec.source)
     written = failed = 0
     if todo:
-        progress = NoSweepProgress() if quiet else SweepProgress(len(todo), terminal=ProgressBar.wanted(quiet))
+        progress = NoSweepProgress() if quiet else SweepProgress(len(todo), terminal=ProgressBar.wanted(quiet=False))
         if client is not None:
             written, failed = execute(todo, spec, out_dir, client, fmus, progress)
         else:

@@ -93,6 +93,11 @@ def _varying(rows: Sequence[Dict[str, str]], axes: Sequence[PlotAxis]) -> List[P
     return [a for a in axes if len({row.get(a.column, "") for row in rows} - {""}) > 1]
 
 
+def _coordinate(row: Dict[str, str], axis: PlotAxis) -> Optional[float]:
+    """The run's value on a numeric axis, or None when the run's grid does not set it."""
+    return _number(row.get(axis.column, ""))
+
+
 def _short(label: str) -> str:
     """An axis label without its instance names, for legends: "controller.Kp[1]" -> "Kp[1]"."""
     return re.sub(r"\b[A-Za-z_]\w*\.(?=[A-Za-z_])", "", label)
@@ -106,6 +111,8 @@ def _series(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric: Se
     group's categorical values and the other axes' values, e.g. "proposed, cosim, alpha=0.5"."""
     series = []
     for rows in groups.values():
+        if all(_coordinate(r, axis) is None for r in rows):
+            continue                 # a group whose grid does not sweep this axis has no curve
         name = [rows[0].get(a.column, "") for a in categorical]
         others = _varying(rows, [a for a in numeric if a != axis])
         combinations: Dict[Tuple[str, ...], List[Dict[str, str]]] = {}
@@ -125,8 +132,7 @@ def _metrics_vs(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric
     """Tail and RMS tip errors of the completed runs per link against `axis`, and below them a
     strip with the status of every run (one row per curve), since a run that diverged or failed
     has no error over the whole time to show."""
-    curves = [(name, rows, joined) for name, rows, joined in _series(axis, groups, numeric, categorical)
-              if any(_number(r.get(axis.column, "")) is not None for r in rows)]   # groups without this axis: none
+    curves = _series(axis, groups, numeric, categorical)
     metrics = [("tail_max_tip_error", "tail max |y_d - y_tip| (rad)"), ("rms_tip_error", "RMS tip error (rad)")]
     mosaic = [[f"{metric}[{link}]" for link in range(1, LINKS + 1)] for metric, _ in metrics] + [["status"] * LINKS]
     fig, panels = plt.subplot_mosaic(mosaic, figsize=(5 * LINKS + 1, 8.5 + 0.22 * len(curves)), layout="constrained",
@@ -137,7 +143,7 @@ def _metrics_vs(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric
             panel = panels[f"{metric}[{link}]"]
             plotted: List[float] = []
             for (name, rows, joined), (colour, line) in zip(curves, styles):
-                points = sorted((_number(r.get(axis.column, "")), _number(r.get(f"{metric}[{link}]", "")))
+                points = sorted((_coordinate(r, axis), _number(r.get(f"{metric}[{link}]", "")))
                                 for r in rows if r["status"] in BOUNDED)
                 points = [(x, y) for x, y in points if x is not None and y is not None]
                 if points:
@@ -153,9 +159,9 @@ def _metrics_vs(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric
     strip = panels["status"]
     for n, ((name, rows, _), (colour, _)) in enumerate(zip(curves, styles)):
         for marker, statuses in (("o", BOUNDED), ("x", ("diverged",)), ("v", FAILED_STATUSES)):
-            xs = [x for x in (_number(r.get(axis.column, "")) for r in rows if r["status"] in statuses) if x is not None]
+            xs = [x for x in (_coordinate(r, axis) for r in rows if r["status"] in statuses) if x is not None]
             strip.plot(xs, [n] * len(xs), marker, color=colour, ms=7, mew=2, ls="")
-    xs = [x for _, rows, _ in curves for x in (_number(r.get(axis.column, "")) for r in rows) if x is not None]
+    xs = [x for _, rows, _ in curves for x in (_coordinate(r, axis) for r in rows) if x is not None]
     geometric = bool(xs) and min(xs) > 0 and max(xs) >= 10 * min(xs)   # e.g. gains at 1/4, 1, 4 times a value
     for panel in panels.values():
         if geometric:

@@ -326,3 +326,5 @@ def test_plots_against_one_axis_draw_a_curve_per_value_of_the_others():
         ("proposed, alpha=0.5", 2, True), ("proposed, alpha=1.0", 2, True)]
     many = [{"alpha": str(a), "plant.m_p": "0.0", "status": "completed"} for a in range(MAX_SERIES + 1)]
     assert _series(payload, {"all runs": many}, [payload, alpha], []) == [("all runs", many, False)]
+    other_grid = [{"alpha": "0.5", "status": "completed"}]          # a group whose grid does not set m_p
+    assert _series(payload, {"controller=lewis": other_grid}, [payload, alpha], [controller]) == []
