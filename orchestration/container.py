@@ -67,7 +67,8 @@ from fmpy.container_fmu.config import Component, Configuration, Connection
 
 from fmus.slave_base import AUTHOR, LICENSE, PACKAGE_VERSION, generation_time
 from .build import write_zip_entry
-from .scenarios import CASES, CONTROLLER, CONTROLLER_MODELS, PLANT, TRAJECTORY, Scenario, make_scenario
+from .export_options import add_case_options, exported_scenario
+from .scenarios import CONTROLLER, PLANT, TRAJECTORY, Scenario
 from .system import ConfigurationError, SystemPlan, plan_system
 
 MODEL_NAME = "ClosedLoop"
@@ -262,8 +263,7 @@ def write_container_fmu(scenario: Scenario, fmus: Dict[str, Path], out: Path) ->
 # ------------------------------------------------------------------------------------------ command line
 def _export(args) -> int:
     from .runner import find_fmus
-    options = {key: value for key, value in (("stop_time", args.stop_time), ("step", args.step)) if value is not None}
-    scenario = make_scenario(args.case, args.controller, args.alpha, **options)
+    scenario = exported_scenario(args)
     path = write_container_fmu(scenario, find_fmus(args.fmus), args.out)
     print(f"{scenario.name}: wrote {path} (internal step {power_of_two_step(scenario.step):g} s)")
     return 0
@@ -276,11 +276,5 @@ def add_subcommand(subparsers) -> None:
         description="Pack one of the paper's cases (trajectory, controller and plant FMUs, connections, start "
                     "values) into one FMI 2.0 co-simulation FMU built on fmpy's container; `fmpy simulate` "
                     "runs it. Its internal step is the communication step rounded down to a power of two.")
-    parser.add_argument("--case", type=int, choices=sorted(CASES), required=True)
-    parser.add_argument("--controller", choices=sorted(CONTROLLER_MODELS), required=True)
-    parser.add_argument("--alpha", type=float, help="output redefinition factor (default: the case's first)")
-    parser.add_argument("--stop-time", type=float, help="stop time of the DefaultExperiment, s (default 20)")
-    parser.add_argument("--step", type=float, help="communication step of the loop, s (default 1e-4)")
-    parser.add_argument("--fmus", type=Path, help="directory of <model>.fmu files to pack instead of building them")
-    parser.add_argument("--out", type=Path, required=True, help="the .fmu file to write")
+    add_case_options(parser, step_help="communication step of the loop, s (default 1e-4)", out_help="the .fmu file to write")
     parser.set_defaults(handler=_export)

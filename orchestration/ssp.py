@@ -61,8 +61,9 @@ from fmpy.ssp.ssd import Component, Parameter, ParameterSet, read_ssd
 
 from fmus.slave_base import AUTHOR, LICENSE, PACKAGE_VERSION, base_unit_exponents
 from .build import write_zip_entry
+from .export_options import add_case_options, exported_scenario
 from .fmu_log_callbacks import InstanceCallbacks
-from .scenarios import CASES, CONTROLLER_MODELS, Scenario, make_scenario
+from .scenarios import Scenario
 from .system import Connection, ConfigurationError, SystemPlan, SystemSpec, VariableRef, plan_system
 
 NS = {
@@ -365,9 +366,7 @@ def simulate_with_fmpy(ssp: Path, stop_time: Optional[float] = None, step: Optio
 # ------------------------------------------------------------------------------------------ command line
 def _export(args) -> int:
     from .runner import find_fmus
-    scenario = make_scenario(args.case, args.controller, args.alpha, **(
-        dict(stop_time=args.stop_time) if args.stop_time is not None else {}),
-        **(dict(step=args.step) if args.step is not None else {}))
+    scenario = exported_scenario(args)
     path = write_ssp(scenario, find_fmus(args.fmus), args.out)
     print(f"{scenario.name}: wrote {path}")
     return 0
@@ -379,11 +378,5 @@ def add_subcommand(subparsers) -> None:
         "export-ssp", help="write a paper case as an SSP 1.0 package",
         description="Write one of the paper's cases (FMUs, connections, start values) as an SSP 1.0 package "
                     "that fmpy.ssp.simulation.simulate_ssp, OMSimulator and `flexarm run --ssp` can run.")
-    parser.add_argument("--case", type=int, choices=sorted(CASES), required=True)
-    parser.add_argument("--controller", choices=sorted(CONTROLLER_MODELS), required=True)
-    parser.add_argument("--alpha", type=float, help="output redefinition factor (default: the case's first)")
-    parser.add_argument("--stop-time", type=float, help="stop time of the DefaultExperiment, s (default 20)")
-    parser.add_argument("--step", type=float, help="communication step stored with the package, s (default 1e-4)")
-    parser.add_argument("--fmus", type=Path, help="directory of <model>.fmu files to pack instead of building them")
-    parser.add_argument("--out", type=Path, required=True, help="the .ssp file to write")
+    add_case_options(parser, step_help="communication step stored with the package, s (default 1e-4)", out_help="the .ssp file to write")
     parser.set_defaults(handler=_export)
