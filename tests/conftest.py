@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestration.build import build_fmu, build_fmus, compile_loader
+from flexarm.orchestration.packaging.build import build_fmu, build_fmus, compile_loader
 
 TESTS_DIR = Path(__file__).resolve().parent
 
@@ -19,7 +19,7 @@ def demo_fmu(tmp_path_factory) -> Path:
     """The test model tests/demo_slave.py built into an FMU like the project's own."""
     out_dir = tmp_path_factory.mktemp("demo_fmu")
     loader = compile_loader(out_dir)
-    return build_fmu("DemoSlave", "fmus.demo_slave", out_dir, loader,
+    return build_fmu("DemoSlave", "flexarm.fmus.demo_slave", out_dir, loader,
                      extra_modules={"demo_slave.py": TESTS_DIR / "demo_slave.py"})
 
 
@@ -29,5 +29,5 @@ def failing_fmus(tmp_path_factory) -> dict:
     out_dir = tmp_path_factory.mktemp("failing_fmus")
     loader = compile_loader(out_dir)
     modules = {name: TESTS_DIR / name for name in ("demo_slave.py", "failing_slaves.py")}
-    return {model: build_fmu(model, "fmus.failing_slaves", out_dir, loader, extra_modules=modules)
+    return {model: build_fmu(model, "flexarm.fmus.failing_slaves", out_dir, loader, extra_modules=modules)
             for model in ("LoggedDiscard", "SilentDiscard", "ErrorInStep")}

@@ -6,7 +6,7 @@ from typing import List, Sequence, Tuple
 
 from fmpy.fmi1 import FMICallException
 
-from orchestration.check import FmpyInstance
+from flexarm.orchestration.interop.check import FmpyInstance
 
 
 def status_of(call, *args) -> int:

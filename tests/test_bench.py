@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestration.bench import REFERENCE, median_of, per_call_us
+from flexarm.orchestration.studies.bench import REFERENCE, median_of, per_call_us
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -24,7 +24,7 @@ def quick_bench(fmu_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "bench.json"
     fmus = Path(next(iter(fmu_dir.values()))).parent
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    done = subprocess.run([sys.executable, "-m", "orchestration.cli", "bench", "--quick", "--fmus", str(fmus),
+    done = subprocess.run([sys.executable, "-m", "flexarm.orchestration.cli", "bench", "--quick", "--fmus", str(fmus),
                            "--json", str(out)], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     return json.loads(out.read_text()), done.stdout
@@ -92,7 +92,7 @@ def test_per_call_time_is_positive():
 
 
 def test_sweep_throughput_with_one_and_two_workers(fmu_dir):
-    from orchestration.bench import sweep_throughputs
+    from flexarm.orchestration.studies.bench import sweep_throughputs
     rates = sweep_throughputs(fmu_dir)
     assert rates["1_worker"] > 0 and rates["2_workers"] > 0
     assert math.isclose(rates["ratio"], rates["2_workers"] / rates["1_worker"])

@@ -8,12 +8,13 @@ from pathlib import Path
 
 import pytest
 from fmpy.validation import validate_fmu
-
 from fmpy_host import FmpyInstance
-from fmus.c_compiler import find_c_compiler
-from fmus.plant import native_library
-from orchestration import build
-from orchestration.build import BuildError, FMU_REGISTRY, build_fmu, build_fmus, compile_loader, ensure_fmus
+
+from flexarm.fmus.c_compiler import find_c_compiler
+from flexarm.fmus.plant import native_library
+from flexarm.orchestration.errors import BuildError
+from flexarm.orchestration.packaging import build
+from flexarm.orchestration.packaging.build import FMU_REGISTRY, build_fmu, build_fmus, compile_loader, ensure_fmus
 
 TESTS_DIR = Path(__file__).resolve().parent
 DEMO = dict(extra_modules={"demo_slave.py": TESTS_DIR / "demo_slave.py"})
@@ -42,15 +43,15 @@ def test_archive_layout(demo_fmu):
 def test_build_is_reproducible(tmp_path, monkeypatch):
     monkeypatch.setenv("SOURCE_DATE_EPOCH", "1700000000")
     loader = compile_loader(tmp_path)
-    first = build_fmu("DemoSlave", "fmus.demo_slave", tmp_path / "a", loader, **DEMO).read_bytes()
-    second = build_fmu("DemoSlave", "fmus.demo_slave", tmp_path / "b", loader, **DEMO).read_bytes()
+    first = build_fmu("DemoSlave", "flexarm.fmus.demo_slave", tmp_path / "a", loader, **DEMO).read_bytes()
+    second = build_fmu("DemoSlave", "flexarm.fmus.demo_slave", tmp_path / "b", loader, **DEMO).read_bytes()
     assert first == second
     assert not [p for p in (tmp_path / "a").iterdir() if p.name != "DemoSlave.fmu"]
 
 
 def test_missing_module_is_an_error(tmp_path):
     with pytest.raises(BuildError, match="does not exist"):
-        build_fmu("Nothing", "fmus.no_such_module", tmp_path, loader=None)
+        build_fmu("Nothing", "flexarm.fmus.no_such_module", tmp_path, loader=None)
 
 
 def test_without_compiler_pythonfmu_binary_is_kept(tmp_path, monkeypatch):
@@ -58,7 +59,7 @@ def test_without_compiler_pythonfmu_binary_is_kept(tmp_path, monkeypatch):
     monkeypatch.setattr(build.shutil, "which", lambda name: None)
     with pytest.warns(UserWarning, match="no C compiler"):
         assert compile_loader(tmp_path) is None
-    fmu = build_fmu("DemoSlave", "fmus.demo_slave", tmp_path, None, **DEMO)
+    fmu = build_fmu("DemoSlave", "flexarm.fmus.demo_slave", tmp_path, None, **DEMO)
     with zipfile.ZipFile(fmu) as archive:
         assert "binaries/linux64/pythonfmu-export.so" not in archive.namelist()
         assert archive.read("binaries/linux64/DemoSlave.so") == \
@@ -73,7 +74,7 @@ def test_ensure_fmus_rebuilds_only_when_missing_or_stale(tmp_path, monkeypatch):
         (out_dir / f"{model}.fmu").write_bytes(b"fmu")
         return out_dir / f"{model}.fmu"
 
-    monkeypatch.setattr(build, "FMU_REGISTRY", (("Base", "fmus.slave_base"),))
+    monkeypatch.setattr(build, "FMU_REGISTRY", (("Base", "flexarm.fmus.slave_base"),))
     monkeypatch.setattr(build, "build_fmu", fake_build)
     assert ensure_fmus(tmp_path) == {"Base": tmp_path / "Base.fmu"}
     ensure_fmus(tmp_path)

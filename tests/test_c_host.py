@@ -10,11 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fmpy import read_model_description
-
 from fmpy_host import run_sequence
-from orchestration.build import compile_c_host
-from orchestration.check import (host_rows, nudged_start, python_free_environment, real_inputs, real_outputs,
-                                 run_c_host)
+
+from flexarm.orchestration.interop.c_host import compile_c_host
+from flexarm.orchestration.interop.check import (
+    host_rows,
+    nudged_start,
+    python_free_environment,
+    real_inputs,
+    real_outputs,
+    run_c_host,
+)
 
 N_STEPS, RUNS = 5, 2
 

@@ -5,9 +5,21 @@ import zipfile
 
 import pytest
 
-from orchestration.check import (CHECKS, FAIL, NA, OK, SKIP, add_subcommand, check_fmus, closed_loop_products,
-                                 format_report, model_description_problems, passed)
-from orchestration.stopped_by_discard import StepFailed, Stop, discard_stop
+from flexarm.orchestration.cli.check import add_subcommand
+from flexarm.orchestration.cosim.stopped_by_discard import Stop, discard_stop
+from flexarm.orchestration.errors import StepFailed
+from flexarm.orchestration.interop.check import (
+    CHECKS,
+    FAIL,
+    NA,
+    OK,
+    SKIP,
+    check_fmus,
+    closed_loop_products,
+    format_report,
+    model_description_problems,
+    passed,
+)
 
 #: The checks that step the FMU.
 STEPPING = ("c-host", "simulate", "lifecycle", "var-step", "state")

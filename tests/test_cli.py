@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pytest
 from fmpy.util import read_csv
-
 from fmus_for_tests import loop_fmus, stand_in_dir
 
 REPO = Path(__file__).resolve().parents[1]
@@ -29,7 +28,7 @@ def fmus(fakes, tmp_path_factory) -> Path:
 
 
 def _command(fmus: Path, out: Path, *extra: str):
-    return [sys.executable, "-m", "orchestration.cli", "run", "--case", "1", "--controller", "proposed",
+    return [sys.executable, "-m", "flexarm.orchestration.cli", "run", "--case", "1", "--controller", "proposed",
             "--stop-time", "1", "--step", "1e-3", "--fmus", str(fmus), "--quiet", "--out", str(out), *extra]
 
 
@@ -114,7 +113,7 @@ def test_divergence_is_a_result(fmus, tmp_path):
 def test_ssp_package_runs_like_its_case(fmus, tmp_path, capsys):
     """flexarm export-ssp, then flexarm run --ssp with the package's settings: the same results.csv,
     byte for byte, and the same metrics as flexarm run of the case; options given win."""
-    from orchestration import cli
+    from flexarm.orchestration import cli
     ssp, case = tmp_path / "case2.ssp", ["--case", "2", "--controller", "proposed", "--alpha", "0.8"]
     settings = ["--stop-time", "0.05", "--step", "1e-3"]
     assert cli.main(["export-ssp", *case, *settings, "--fmus", str(fmus), "--out", str(ssp)]) == 0
@@ -164,18 +163,17 @@ def test_ctrl_c_keeps_what_was_computed(fmus, tmp_path):
 
 
 def test_help_lists_every_command_without_importing_their_modules():
-    from orchestration.cli import COMMAND_MODULES
-    probe = ("import sys\nfrom orchestration import cli\ncli._parser(None).format_help()\n"
-             "print(' '.join(m for m in sys.modules if m.startswith('orchestration.')))")
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    loaded = subprocess.run([sys.executable, "-c", probe], cwd=REPO, env=env, capture_output=True, text=True,
+    from flexarm.orchestration.cli.dispatch import COMMAND_MODULES
+    probe = ("import sys\nfrom flexarm.orchestration.cli import dispatch\ndispatch._parser(None).format_help()\n"
+             "print(' '.join(m for m in sys.modules if m.startswith('flexarm.orchestration.')))")
+    loaded = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True,
                             check=True).stdout.split()
-    assert not {f"orchestration.{module}" for module, _ in COMMAND_MODULES.values()} & set(loaded)
-    usage = subprocess.run([sys.executable, "-m", "orchestration.cli", "--help"], cwd=REPO, env=env,
+    commands = {f"flexarm.orchestration.cli.{module}" for module, _ in COMMAND_MODULES.values()}
+    assert not (commands | {"flexarm.orchestration.studies.sweep", "flexarm.orchestration.studies.reproduce"}) & set(loaded)
+    usage = subprocess.run([sys.executable, "-m", "flexarm.orchestration.cli", "--help"], cwd=REPO,
                            capture_output=True, text=True, check=True).stdout
-    for command, (module, _) in COMMAND_MODULES.items():
-        if (REPO / "orchestration" / f"{module}.py").is_file():
-            assert command in usage, command
-    bench = subprocess.run([sys.executable, "-m", "orchestration.cli", "bench", "--help"], cwd=REPO, env=env,
+    for command in COMMAND_MODULES:
+        assert command in usage, command
+    bench = subprocess.run([sys.executable, "-m", "flexarm.orchestration.cli", "bench", "--help"], cwd=REPO,
                            capture_output=True, text=True, check=True).stdout
     assert "--quick" in bench and "--json" in bench

@@ -11,11 +11,12 @@ from fmpy import read_model_description, simulate_fmu
 from fmpy.util import read_csv
 from fmpy.validation import validate_fmu
 
-from orchestration.check import FmpyInstance, check_fmus, model_description_problems, passed
-from orchestration.container import add_subcommand, power_of_two_step, write_container_fmu
-from orchestration.runner import RESULTS_CSV, run_scenario
-from orchestration.scenarios import make_scenario
-from orchestration.system import ConfigurationError
+from flexarm.orchestration.cli.export_fmu import add_subcommand
+from flexarm.orchestration.engines.runner import RESULTS_CSV, run_scenario
+from flexarm.orchestration.engines.scenarios import make_scenario
+from flexarm.orchestration.errors import ConfigurationError
+from flexarm.orchestration.interop.check import FmpyInstance, check_fmus, model_description_problems, passed
+from flexarm.orchestration.interop.container import power_of_two_step, write_container_fmu
 
 STEP = 2.0 ** -14
 #: A gentler loop than the paper's gains (small gains, boundary layer instead of sgn), so that a short

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
-
 from fmpy_host import FmpyInstance, status_of
-from fmus.controller.integrator import integrate_weights
-from fmus.controller.laws import LewisLaw, ProposedLaw
+
+from flexarm.fmus.controller.integrator import integrate_weights
+from flexarm.fmus.controller.laws import LewisLaw, ProposedLaw
 
 INPUT_NAMES = ("y", "y_dot", "y_d", "y_d_dot", "y_d_ddot")
 STEP = 5e-3

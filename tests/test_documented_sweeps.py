@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from orchestration import sweep
-from orchestration.runner import run_scenario
+from flexarm.orchestration.engines.runner import run_scenario
+from flexarm.orchestration.studies import sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ("stability_map", "payload", "learning_rates")

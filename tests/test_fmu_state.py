@@ -11,10 +11,10 @@ import math
 import numpy as np
 import pytest
 from fmpy import read_model_description
-
 from fmpy_host import FmpyInstance, status_of
-from fmus.slave_base import STEPPING, FmuInputError
 from test_slave_base import DemoSlave, _initialized
+
+from flexarm.fmus.slave_base import STEPPING, FmuInputError
 
 FMI_ERROR = 3
 STEPS_BEFORE, STEPS_AFTER = 4, 4

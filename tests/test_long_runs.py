@@ -6,13 +6,18 @@ import math
 
 import numpy as np
 import pytest
-
 from fmus_for_tests import loop_fmus, stand_in_dir
-from orchestration.long_runs import (CHECKPOINT_FRACTIONS, ENERGY_TOLERANCES, closed_loop_check,
-                                     fmu_energy_drift, model_energy_drift)
-from orchestration.metrics import ExactSum, LoopMetrics, TailMax
-from orchestration.runner import find_fmus
-from orchestration.scenarios import make_scenario, paper_scenarios
+
+from flexarm.orchestration.engines.metrics import ExactSum, LoopMetrics, TailMax
+from flexarm.orchestration.engines.runner import find_fmus
+from flexarm.orchestration.engines.scenarios import make_scenario, paper_scenarios
+from flexarm.orchestration.studies.long_runs import (
+    CHECKPOINT_FRACTIONS,
+    ENERGY_TOLERANCES,
+    closed_loop_check,
+    fmu_energy_drift,
+    model_energy_drift,
+)
 
 #: Relative energy drift allowed over the short runs here (the integrators' tolerances are 1e-4 and tighter).
 ENERGY_DRIFT = 1e-4

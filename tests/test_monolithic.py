@@ -7,13 +7,12 @@ import numpy as np
 import pytest
 from fmpy.util import read_csv
 
-from orchestration import cli
-from orchestration.closed_loop import ClosedLoop, SLIDING_OMEGA, configured_slaves
-from orchestration.master import COMPLETED, DIVERGED
-from orchestration.monolithic import loop_eigenvalue_estimate
-from orchestration.runner import run_scenario
-from orchestration.scenarios import make_scenario
-from orchestration.system import ConfigurationError
+from flexarm.orchestration import cli
+from flexarm.orchestration.engines.closed_loop import SLIDING_OMEGA, ClosedLoop, configured_slaves
+from flexarm.orchestration.engines.monolithic import loop_eigenvalue_estimate
+from flexarm.orchestration.engines.runner import run_scenario
+from flexarm.orchestration.engines.scenarios import make_scenario
+from flexarm.orchestration.errors import COMPLETED, DIVERGED, ConfigurationError
 
 
 def _table(out_dir):

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from fmus.controller.integrator import integrate_weights
-from fmus.controller.laws import LewisLaw, ProposedLaw
-from fmus.controller.nn import WeightLayout, network_output, nn_input, sigma_hat, sigma_hat_prime, sigmoid
+from flexarm.fmus.controller.integrator import integrate_weights
+from flexarm.fmus.controller.laws import LewisLaw, ProposedLaw
+from flexarm.fmus.controller.nn import WeightLayout, network_output, nn_input, sigma_hat, sigma_hat_prime, sigmoid
 
 
 def random_case(rng, h, scale=0.7):

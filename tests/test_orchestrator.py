@@ -8,14 +8,21 @@ import zipfile
 import numpy as np
 import pytest
 from fmpy.util import read_csv
-
 from fmus_for_tests import loop_fmus, stand_in_dir
-from orchestration import master
-from orchestration.metrics import metrics_from_csv
-from orchestration.runner import METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario
-from orchestration.scenarios import (CONTROLLER, PLANT, TRAJECTORY, loop_connections, make_scenario,
-                                     paper_scenarios)
-from orchestration.system import (ConfigurationError, Connection, SystemSpec, VariableRef, plan_system)
+
+from flexarm.orchestration.cosim import master
+from flexarm.orchestration.cosim.system import Connection, SystemSpec, VariableRef, plan_system
+from flexarm.orchestration.engines.metrics import metrics_from_csv
+from flexarm.orchestration.engines.runner import METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario
+from flexarm.orchestration.engines.scenarios import (
+    CONTROLLER,
+    PLANT,
+    TRAJECTORY,
+    loop_connections,
+    make_scenario,
+    paper_scenarios,
+)
+from flexarm.orchestration.errors import ConfigurationError
 
 
 @pytest.fixture(scope="session")

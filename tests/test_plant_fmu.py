@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
+from fmpy_host import FmpyInstance, status_of
 from scipy.integrate import solve_ivp
 
-from fmus.plant.arm_model import ArmModel, ArmParameters
-from fmpy_host import FmpyInstance, status_of
+from flexarm.fmus.plant.arm_model import ArmModel, ArmParameters
 
 FMI_ERROR = 3
 

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from fmus.plant.arm_model import ArmModel, ArmParameters
-from fmus.plant import native_library
-from fmus.plant.integrator import Ros34pw2Integrator, advance
-from fmus.plant.modes import clamped_mass_modes
+from flexarm.fmus.plant import native_library
+from flexarm.fmus.plant.arm_model import ArmModel, ArmParameters
+from flexarm.fmus.plant.integrator import Ros34pw2Integrator, advance
+from flexarm.fmus.plant.modes import clamped_mass_modes
 
 PAPER = ArmParameters()
 

@@ -16,17 +16,17 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 from fmpy.util import read_csv
+from fmpy_host import FmpyInstance, status_of
+from fmus_for_tests import loop_fmus, stand_in_dir
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from fmpy_host import FmpyInstance, status_of
-from fmus_for_tests import loop_fmus, stand_in_dir
-from orchestration import cli
-from orchestration.master import DIVERGED, FAILED
-from orchestration.recorder import CsvRecorder
-from orchestration.runner import METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario, write_json
-from orchestration.scenarios import make_scenario
-from orchestration.system import ConfigurationError
+from flexarm.orchestration import cli
+from flexarm.orchestration.cli import exit_codes
+from flexarm.orchestration.cosim.recorder import CsvRecorder
+from flexarm.orchestration.engines.runner import METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario, write_json
+from flexarm.orchestration.engines.scenarios import make_scenario
+from flexarm.orchestration.errors import DIVERGED, FAILED, ConfigurationError
 
 MODELS = ("FlexibleArm", "NNTipController", "LewisNNController", "TipTrajectory")
 OK, DISCARD, ERROR, FATAL = 0, 2, 3, 4
@@ -155,7 +155,7 @@ def test_cli_rejects_bad_values_in_one_line(fmu_dir, tmp_path, capsys, arguments
     code = cli.main(["run", "--case", "1", "--controller", "proposed", "--stop-time", "0.01", "--quiet",
                      "--fmus", str(fmus), "--out", str(tmp_path), *arguments])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == cli.EXIT_CONFIGURATION
+    assert code == exit_codes.EXIT_CONFIGURATION
     assert len(err) == 1 and err[0].startswith("flexarm: error: ") and fragment in err[0], err
     assert not (tmp_path / RESULTS_CSV).exists()
 
@@ -361,7 +361,7 @@ def test_step_control_of_the_paper_loop_through_the_cli(fmu_dir, tmp_path, capsy
     fmus = Path(next(iter(fmu_dir.values()))).parent
     code = cli.main(["run", "--case", "2", "--controller", "proposed", "--stop-time", "0.002", "--quiet",
                      "--step-control", "1e-3", "--fmus", str(fmus), "--out", str(tmp_path)])
-    assert code == cli.EXIT_OK, capsys.readouterr().err
+    assert code == exit_codes.EXIT_OK, capsys.readouterr().err
     metrics = json.loads((tmp_path / METRICS_JSON).read_text())
     assert metrics["status"] == "completed" and metrics["step_control"]["rtol"] == 1e-3
     assert metrics["step_control"]["compared"] == ["plant"] and metrics["macro_steps"] >= 20

@@ -12,20 +12,27 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmus.plant.arm_model import ArmModel
-from orchestration import divergence, figures, report, reproduce
-from orchestration.master import COMPLETED, DIVERGED, Outcome
-from orchestration.recorder import CsvRecorder
-from orchestration.scenarios import make_scenario, paper_scenarios
-from orchestration.system import ConfigurationError
-from orchestration.zeros import linearise, plant_setup, rosenbrock_pencil, scenario_zeros, transmission_zeros
+from flexarm.fmus.plant.arm_model import ArmModel
+from flexarm.orchestration.cli import reproduce as reproduce_command
+from flexarm.orchestration.cosim.master import Outcome
+from flexarm.orchestration.cosim.recorder import CsvRecorder
+from flexarm.orchestration.engines.scenarios import make_scenario, paper_scenarios
+from flexarm.orchestration.engines.zeros import (
+    linearise,
+    plant_setup,
+    rosenbrock_pencil,
+    scenario_zeros,
+    transmission_zeros,
+)
+from flexarm.orchestration.errors import COMPLETED, DIVERGED, ConfigurationError
+from flexarm.orchestration.studies import divergence, figures, report, reproduce
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def test_reproduce_writes_runs_figures_summary_and_report(fmu_dir, tmp_path, capsys):
     parser = argparse.ArgumentParser()
-    reproduce.add_subcommand(parser.add_subparsers(dest="command"))
+    reproduce_command.add_subcommand(parser.add_subparsers(dest="command"))
     fmu_folder = Path(next(iter(fmu_dir.values()))).parent
     out = tmp_path / "out"
     args = parser.parse_args(["reproduce", "--out", str(out), "--stop-time", "0.005", "--workers", "2",
@@ -143,7 +150,7 @@ def test_divergence_classification():
 
 @pytest.fixture
 def stand_in_monolithic(monkeypatch):
-    """An ``orchestration.monolithic`` whose run diverges at t = 0.3 s and whose loop eigenvalue is -5000 1/s."""
+    """An ``engines.monolithic`` whose run diverges at t = 0.3 s and whose loop eigenvalue is -5000 1/s."""
     name = reproduce.MONOLITHIC_MODULE
     module = importlib.util.module_from_spec(importlib.util.spec_from_loader(name, loader=None))
 

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
+from fmpy_host import FmpyInstance, status_of
 from pythonfmu.enums import Fmi2Status
 
-from fmpy_host import FmpyInstance, status_of
-from fmus.slave_base import FlexarmSlave, FmuInputError, base_unit_exponents
+from flexarm.fmus.slave_base import FlexarmSlave, FmuInputError, base_unit_exponents
 
 FMI_ERROR, FMI_DISCARD = 3, 2
 
@@ -19,7 +19,7 @@ FMI_ERROR, FMI_DISCARD = 3, 2
 def _load_demo_module():
     # The demo module imports ".slave_base" relatively, as it does inside the FMU's package copy.
     path = Path(__file__).with_name("demo_slave.py")
-    spec = importlib.util.spec_from_file_location("fmus.demo_slave", path)
+    spec = importlib.util.spec_from_file_location("flexarm.fmus.demo_slave", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

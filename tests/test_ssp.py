@@ -9,12 +9,20 @@ import pytest
 from fmpy.ssp.ssd import read_ssd
 from fmpy.util import read_csv
 
-from orchestration import master
-from orchestration.progress import progress_for
-from orchestration.runner import RESULTS_CSV, run_scenario
-from orchestration.scenarios import make_scenario
-from orchestration.ssp import NS, SSD_NAME, add_subcommand, read_ssp_system, simulate_with_fmpy, write_ssp
-from orchestration.system import ConfigurationError, plan_system
+from flexarm.orchestration.cli.export_ssp import add_subcommand
+from flexarm.orchestration.cosim import master
+from flexarm.orchestration.cosim.progress import progress_for
+from flexarm.orchestration.cosim.system import plan_system
+from flexarm.orchestration.engines.runner import RESULTS_CSV, run_scenario
+from flexarm.orchestration.engines.scenarios import make_scenario
+from flexarm.orchestration.errors import ConfigurationError
+from flexarm.orchestration.interop.ssp import (
+    NS,
+    SSD_NAME,
+    read_ssp_system,
+    simulate_with_fmpy,
+    write_ssp,
+)
 
 STEP = 1e-4
 #: A gentler loop than the paper's gains (small gains, boundary layer instead of sgn), so that a short

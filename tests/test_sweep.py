@@ -8,8 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from orchestration import cli, sweep
-from orchestration.system import ConfigurationError, plan_system
+from flexarm.orchestration import cli
+from flexarm.orchestration.cli import exit_codes
+from flexarm.orchestration.cosim.system import plan_system
+from flexarm.orchestration.errors import ConfigurationError
+from flexarm.orchestration.studies import sweep
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "sweeps"
 
@@ -171,7 +174,7 @@ def test_sweep_rows_equal_runs_made_one_by_one(compared_sweep, fmu_dir, tmp_path
         out = tmp_path / run.run_id
         argv = ["run", "--case", "2", "--controller", run.scenario.controller, "--stop-time", str(STOP_TIME),
                 "--set", f"plant.m_p={run.point['plant.m_p']}", "--fmus", str(fmus_dir), "--quiet", "--out", str(out)]
-        assert cli.main(argv) == cli.EXIT_OK
+        assert cli.main(argv) == exit_codes.EXIT_OK
         metrics = json.loads((out / "metrics.json").read_text())
         expected = sweep.table_row(run, metrics, digest)
         assert set(expected) <= set(header), "a metric of flexarm run has no column"
@@ -272,7 +275,7 @@ def test_command_resumes_a_finished_sweep_and_plots_it(compared_sweep, fmu_dir, 
     assert "test sweep" in summary and "4 runs" in summary
     assert all(row["run_id"] in summary for row in rows if row["status"] != sweep.ERROR)
     for argv in ([str(tmp_path / "spec.toml")], ["--plot", str(sweep_dir), str(tmp_path / "spec.toml")]):
-        assert flexarm_sweep(argv) == cli.EXIT_CONFIGURATION
+        assert flexarm_sweep(argv) == exit_codes.EXIT_CONFIGURATION
         assert "flexarm: error:" in capsys.readouterr().err
 
 
@@ -287,7 +290,7 @@ def test_command_runs_on_an_existing_scheduler(client, fmu_dir, tmp_path, capsys
     _, rows = sweep.read_table(tmp_path / "sweep" / sweep.RUNS_CSV)
     assert sorted(row["status"] for row in rows) == ["completed", "completed"]
     argv[argv.index("--out") + 1] = str(tmp_path / "other")
-    assert flexarm_sweep(argv + ["--workers", "2"]) == cli.EXIT_CONFIGURATION
+    assert flexarm_sweep(argv + ["--workers", "2"]) == exit_codes.EXIT_CONFIGURATION
     assert "--workers sizes a local cluster" in capsys.readouterr().err
 
 
@@ -303,7 +306,7 @@ def test_stability_map_of_a_two_axis_grid(compared_sweep, tmp_path):
         writer = csv.DictWriter(f, header)
         writer.writeheader()
         writer.writerows(kept)
-    from orchestration.sweep_plot import MAP_PNG, plot_sweep
+    from flexarm.orchestration.studies.sweep_plot import MAP_PNG, plot_sweep
     written = plot_sweep(tmp_path)
     assert tmp_path / MAP_PNG in written and (tmp_path / MAP_PNG).read_bytes().startswith(b"\x89PNG")
     assert {p.name for p in written} >= {"metrics_vs_alpha.png", "metrics_vs_plant_m_p.png", "summary.md"}
@@ -315,7 +318,7 @@ def test_sweep_throughput_is_a_rate(fmu_dir):
 
 
 def test_plots_against_one_axis_draw_a_curve_per_value_of_the_others():
-    from orchestration.sweep_plot import MAX_SERIES, PlotAxis, _series
+    from flexarm.orchestration.studies.sweep_plot import MAX_SERIES, PlotAxis, _series
     payload = PlotAxis("plant.m_p", "plant.m_p", True, "plant.m_p")
     alpha = PlotAxis("alpha", "alpha", True, "alpha")
     rows = [{"alpha": str(a), "plant.m_p": str(m), "status": "completed"} for a in (0.5, 1.0) for m in (0.0, 0.05)]

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 from fmpy import simulate_fmu
-
 from fmpy_host import FmpyInstance, status_of
-from fmus.reference.trajectory import PAPER, PAPER_T_SWITCH, QUINTIC, SINUSOID, STEP, Trajectory
+
+from flexarm.fmus.reference.trajectory import PAPER, PAPER_T_SWITCH, QUINTIC, SINUSOID, STEP, Trajectory
 
 
 def test_paper_profile_is_sin_cos_then_held():

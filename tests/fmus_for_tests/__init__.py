@@ -1,10 +1,10 @@
-"""The stand-in FMUs of `orchestration.stand_ins`, built once per test session."""
+"""The stand-in FMUs of `packaging.stand_ins`, built once per test session."""
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Dict
 
-from orchestration.stand_ins import build_stand_ins, stand_in_dir  # noqa: F401 - re-exported for the tests
+from flexarm.orchestration.packaging.stand_ins import build_stand_ins, stand_in_dir  # noqa: F401 - re-exported for the tests
 
 _built: Dict[str, Path] = {}
 

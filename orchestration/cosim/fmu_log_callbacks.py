@@ -1,0 +1,69 @@
+"""FMI 2.0 callbacks that deliver each FMU instance's log messages to that instance's own logger.
+
+FMUs log printf-style (a format string and variadic arguments), which ctypes callbacks cannot
+receive, so fmpy formats them in a native proxy (``fmpy.logging.addLoggerProxy``). That proxy keeps one
+Python logger per process, the one registered last: when several instances each register their own
+logger, every instance's messages reach the newest instance's logger, and a fault message quotes
+the wrong FMU or none.
+
+`InstanceCallbacks` therefore registers one shared Python logger, `_dispatch`, for every instance,
+and gives each instance a ``componentEnvironment`` of its own (a number). FMI 2.0 requires an FMU to
+pass that value back with every message, so `_dispatch` finds the instance's logger by it. Messages
+with an unknown ``componentEnvironment`` (an instance on fmpy's default callbacks, whose proxy now
+reaches `_dispatch` too) are printed as fmpy's default logger prints them.
+"""
+from __future__ import annotations
+
+import itertools
+import weakref
+from ctypes import byref
+from typing import Callable, Dict, Optional
+
+from fmpy import calloc, free
+from fmpy.fmi2 import (
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    printLogMessage,
+)
+from fmpy.logging import addLoggerProxy
+
+#: A Python FMI logger: (componentEnvironment, instanceName, status, category, message), texts as bytes.
+Logger = Callable[[Optional[int], bytes, int, bytes, bytes], None]
+
+_environments = itertools.count(1)
+_instances: Dict[int, "weakref.ref[InstanceCallbacks]"] = {}
+
+
+def _dispatch(environment, instance_name, status, category, message):
+    callbacks = _instances.get(environment)
+    target = callbacks() if callbacks is not None else None
+    if target is None:
+        printLogMessage(environment, instance_name, status, category, message)
+    else:
+        target.logger(environment, instance_name, status, category, message)
+
+
+_DISPATCH = fmi2CallbackLoggerTYPE(_dispatch)
+
+
+class InstanceCallbacks:
+    """The ``fmi2CallbackFunctions`` (`functions`) of one FMU instance, whose messages go to `logger`.
+
+    Keep this object as long as the instance lives (FMI 2.0: the callbacks stay valid until
+    fmi2FreeInstance); its routing entry goes away with it.
+    """
+
+    def __init__(self, logger: Logger):
+        self.logger = logger
+        self.environment = next(_environments)
+        self.functions = fmi2CallbackFunctions()
+        self.functions.logger = _DISPATCH
+        self.functions.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.functions.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.functions.componentEnvironment = self.environment
+        # Re-registers `_dispatch` as the proxy's logger, should another caller have replaced it.
+        addLoggerProxy(byref(self.functions))
+        environment = self.environment
+        _instances[environment] = weakref.ref(self, lambda _: _instances.pop(environment, None))

@@ -1,0 +1,165 @@
+"""One FMI 2.0 co-simulation FMU instance, loaded with fmpy.
+
+`FmuUnit` extracts the FMU, loads its binary, instantiates it with logging on and a logger
+callback that keeps the instance's own log lines (a fault message quotes them; routed by
+`fmu_log_callbacks`, so several instances in one process each get their own), applies start
+values, runs the initialization and frees everything again. The step loop in `master` does not
+go through this class: it takes the instance's fmpy functions and ctypes buffers once
+(`io_functions`) and calls them directly.
+"""
+from __future__ import annotations
+
+import shutil
+from collections import deque
+from pathlib import Path
+from typing import Any, Deque, List, Optional, Sequence, Tuple
+
+import fmpy
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Warning
+from fmpy.model_description import ModelDescription, ModelVariable
+
+from flexarm.orchestration.cosim.fmu_log_callbacks import InstanceCallbacks
+
+STATUS_NAMES = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+#: Log lines kept per instance (the newest ones; a chatty FMU cannot fill the memory).
+LOG_LINES_KEPT = 500
+#: Log lines quoted in a fault message.
+LOG_LINES_QUOTED = 5
+
+
+def status_name(status: int) -> str:
+    return STATUS_NAMES[status] if 0 <= status < len(STATUS_NAMES) else f"status {status}"
+
+
+class FmuCallError(Exception):
+    """An FMI call returned fmi2Discard, fmi2Error or fmi2Fatal.
+
+    The message names the instance, the FMI function, the simulation time and quotes the
+    instance's own log lines, in one line.
+    """
+
+    def __init__(self, unit: "FmuUnit", function: str, status: int, time: Optional[float]):
+        self.instance = unit.name
+        self.function = function
+        self.status = status
+        self.time = time
+        self.log_lines = unit.quoted_log()
+        when = "" if time is None else f" at t={time:.12g} s"
+        log = f"; FMU log: {' | '.join(self.log_lines)}" if self.log_lines else "; the FMU logged nothing"
+        super().__init__(f"{self.instance} returned fmi2{status_name(status).capitalize()} "
+                         f"from {function}{when}{log}")
+
+
+class FmuUnit:
+    """One instance of an FMU file: its model description, binary and log."""
+
+    def __init__(self, name: str, path: Path, description: ModelDescription):
+        self.name = name
+        self.path = Path(path)
+        self.description = description
+        self.log: Deque[Tuple[int, str]] = deque(maxlen=LOG_LINES_KEPT)
+        self.fmu: Optional[FMU2Slave] = None
+        self.last_status = 0
+        self._unzip_dir: Optional[str] = None
+        self._callbacks: Optional[InstanceCallbacks] = None
+        self._initialized = False
+
+    # -- log ---------------------------------------------------------------------------------
+
+    def _on_log(self, env, instance_name: bytes, status: int, category: bytes, message: bytes) -> None:
+        text = message.decode("utf-8", "replace").replace("\n", " ").strip() if message else ""
+        self.log.append((status, text))
+
+    def quoted_log(self) -> List[str]:
+        """The newest lines logged at fmi2Error or worse, else the newest lines of any status."""
+        serious = [t for s, t in self.log if s >= fmi2Error]
+        chosen = serious if serious else [t for _, t in self.log]
+        return chosen[-LOG_LINES_QUOTED:]
+
+    def warnings(self) -> List[str]:
+        """Lines the instance logged at fmi2Warning or fmi2Discard status."""
+        return [f"{self.name}: {t}" for s, t in self.log if fmi2Warning <= s <= fmi2Discard]
+
+    # -- life cycle --------------------------------------------------------------------------
+
+    def instantiate(self) -> None:
+        """Extract the FMU, load its binary and call fmi2Instantiate (logging on)."""
+        md = self.description
+        self._unzip_dir = fmpy.extract(self.path)
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzip_dir,
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.name)
+        self._callbacks = InstanceCallbacks(self._on_log)   # must outlive the instance
+        self.fmu.instantiate(callbacks=self._callbacks.functions, loggingOn=True)
+
+    def set_values(self, values: Sequence[Tuple[ModelVariable, Any]]) -> None:
+        """Set start values, each with the setter of its FMI type."""
+        setters = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
+                   "Enumeration": self.fmu.setInteger, "Boolean": self.fmu.setBoolean,
+                   "String": self.fmu.setString}
+        for variable, value in values:
+            self.call(f"fmi2Set{variable.type} of {variable.name}", setters[variable.type],
+                      [variable.valueReference], [value])
+
+    def initialize(self, start_time: float, stop_time: float) -> None:
+        """fmi2SetupExperiment, fmi2EnterInitializationMode, fmi2ExitInitializationMode."""
+        self.call("fmi2SetupExperiment", self.fmu.setupExperiment, startTime=start_time, stopTime=stop_time)
+        self.call("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
+        self.call("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)
+        self._initialized = True
+
+    def read_real(self, variable: ModelVariable) -> float:
+        return self.call(f"fmi2GetReal of {variable.name}", self.fmu.getReal, [variable.valueReference])[0]
+
+    def call(self, function: str, method, *args, time: Optional[float] = None, **kwargs):
+        """Call an fmpy method; a status worse than fmi2Warning becomes an `FmuCallError`."""
+        try:
+            return method(*args, **kwargs)
+        except FMICallException as e:
+            raise self.fault(function, e.status, time) from None
+
+    def fault(self, function: str, status: int, time: Optional[float]) -> FmuCallError:
+        """Remember that `function` returned `status` and describe it."""
+        self.last_status = max(self.last_status, status)
+        return FmuCallError(self, function, status, time)
+
+    def can_roll_back(self) -> bool:
+        """Whether the FMU declares fmi2GetFMUstate / fmi2SetFMUstate."""
+        return bool(self.description.coSimulation.canGetAndSetFMUstate)
+
+    def save_state(self, time: float):
+        """fmi2GetFMUstate: a handle to a copy of the instance's state, freed by `free_state`."""
+        return self.call("fmi2GetFMUstate", self.fmu.getFMUstate, time=time)
+
+    def restore_state(self, state, time: float) -> None:
+        """fmi2SetFMUstate: the instance goes back to the state saved in `state`."""
+        self.call("fmi2SetFMUstate", self.fmu.setFMUstate, state, time=time)
+
+    def free_state(self, state) -> None:
+        self.call("fmi2FreeFMUstate", self.fmu.freeFMUstate, state)
+
+    def io_functions(self):
+        """The instance handle and fmpy's fmi2SetReal, fmi2GetReal and fmi2DoStep, for the step loop."""
+        fmu = self.fmu
+        return fmu.component, fmu.fmi2SetReal, fmu.fmi2GetReal, fmu.fmi2DoStep
+
+    def close(self) -> List[str]:
+        """Terminate and free the instance, remove the extracted files; returns problems met.
+
+        FMI 2.0 forbids every call after fmi2Fatal and fmi2Terminate after fmi2Error, so those
+        calls are skipped for an instance that returned them.
+        """
+        problems: List[str] = []
+        if self.fmu is not None and self.fmu.component is not None and self.last_status < fmi2Fatal:
+            if self._initialized and self.last_status < fmi2Error:
+                try:
+                    self.fmu.terminate()
+                except FMICallException as e:
+                    problems.append(f"{self.name}: fmi2Terminate returned {status_name(e.status)}")
+            self.fmu.freeInstance()
+        self.fmu = None
+        if self._unzip_dir is not None:
+            shutil.rmtree(self._unzip_dir, ignore_errors=True)
+            self._unzip_dir = None
+        return problems

@@ -1,0 +1,182 @@
+"""Run one scenario with an engine and write ``results.csv`` and ``metrics.json``.
+
+`run_scenario` is the library entry point used by the CLI and by anything running several
+scenarios (it takes and returns plain values, so it can run in a process pool; give such callers
+the FMU files explicitly so workers do not build them concurrently). `interop.ssp_run.run_ssp` runs the
+system of an SSP package the same way and writes the same files.
+
+Engines. An engine is a function ``engine(scenario, fmus, sink, progress, stop) -> Outcome``
+(`master.Outcome`): it calls ``sink.begin(columns, constants)`` once, then ``sink.row(time,
+values)`` per output point, with the column names the co-simulation uses (`recorder`), and
+raises `ConfigurationError` for anything wrong before the first step. ``cosim`` runs the FMUs
+with `master.simulate`; ``monolithic`` is `engines.monolithic.simulate` with the same
+signature, used when that module is installed.
+"""
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import json
+import math
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable, Dict, Mapping, Optional, Sequence
+
+from flexarm.orchestration.cosim import master
+from flexarm.orchestration.cosim.master import Outcome, StopRequest
+from flexarm.orchestration.cosim.progress import progress_for
+from flexarm.orchestration.cosim.recorder import CsvRecorder
+from flexarm.orchestration.cosim.step_control import StepControl
+from flexarm.orchestration.cosim.system import SystemSpec, VariableRef, plan_system
+from flexarm.orchestration.engines.metrics import LIMIT_NAME, LoopMetrics
+from flexarm.orchestration.engines.scenarios import ENGINE_NAMES, PLANT, Scenario
+from flexarm.orchestration.errors import ConfigurationError
+
+RESULTS_CSV = "results.csv"
+METRICS_JSON = "metrics.json"
+DEFAULT_FMU_DIR = Path("build") / "fmus"
+
+
+class ResultSink:
+    """Streams rows to the CSV and to the metrics accumulator (`master.RowSink`)."""
+
+    def __init__(self, out_dir: Path):
+        self.out_dir = Path(out_dir)
+        self.recorder: Optional[CsvRecorder] = None
+        self.metrics: Optional[LoopMetrics] = None
+
+    def begin(self, columns: Sequence[str], constants: Dict[str, float]) -> None:
+        self.recorder = CsvRecorder(self.out_dir / RESULTS_CSV, columns)
+        self.metrics = LoopMetrics(columns, constants)
+
+    def row(self, time: float, values: Sequence[float]) -> None:
+        self.recorder.write(time, values)
+        self.metrics.add(time, values)
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+
+
+def simulate_system(spec: SystemSpec, *, master_name: str, stop_time: float, step: float,
+                    output_interval: Optional[float], step_tolerance: Optional[float], sink, progress,
+                    stop: StopRequest) -> Outcome:
+    """Run `spec` with the co-simulation master: fixed steps, or with step_tolerance the step
+    control on the plant's outputs (on every output in a system without a plant instance)."""
+    plan = plan_system(spec)
+    compare = (PLANT,) if PLANT in spec.instances else ()
+    loop = None if step_tolerance is None else StepControl(rtol=step_tolerance, compare=compare)
+    return master.simulate(plan, master=master_name, stop_time=stop_time, step=step, output_interval=output_interval,
+                           sink=sink, progress=progress, stop=stop, loop=loop)
+
+
+def cosim_engine(scenario: Scenario, fmus: Mapping[str, Path], sink, progress, stop: StopRequest) -> Outcome:
+    return simulate_system(scenario.system(fmus), master_name=scenario.master, stop_time=scenario.stop_time,
+                           step=scenario.step, output_interval=scenario.effective_output_interval(),
+                           step_tolerance=scenario.step_tolerance, sink=sink, progress=progress, stop=stop)
+
+
+def monolithic_engine(scenario: Scenario, fmus: Mapping[str, Path], sink, progress, stop: StopRequest) -> Outcome:
+    if importlib.util.find_spec(f"{__package__}.monolithic") is None:
+        raise ConfigurationError("the monolithic engine is not part of this installation")
+    module = importlib.import_module(f"{__package__}.monolithic")
+    return module.simulate(scenario, fmus, sink, progress, stop)
+
+
+#: Engine name (`scenarios.ENGINE_NAMES`) -> engine function.
+ENGINES: Dict[str, Callable[..., Outcome]] = dict(zip(ENGINE_NAMES, (cosim_engine, monolithic_engine)))
+
+
+def find_fmus(fmu_dir: Optional[Path]) -> Dict[str, Path]:
+    """The FMU files to run: ``*.fmu`` in `fmu_dir`, or with None the project's FMUs, built into
+    ``build/fmus`` when missing or stale. Returns {model name: path}."""
+    if fmu_dir is None:
+        from flexarm.orchestration.packaging.build import ensure_fmus
+        return {name: Path(path) for name, path in ensure_fmus(DEFAULT_FMU_DIR).items()}
+    fmu_dir = Path(fmu_dir)
+    if not fmu_dir.is_dir():
+        raise ConfigurationError(f"FMU directory not found: {fmu_dir}")
+    return {p.stem: p for p in sorted(fmu_dir.glob("*.fmu"))}
+
+
+def run_scenario(scenario: Scenario, out_dir: Path, *, fmus: Optional[Mapping[str, Path]] = None,
+                 quiet: bool = True) -> Dict[str, object]:
+    """Run `scenario`, write ``out_dir/results.csv`` and ``out_dir/metrics.json``, return the metrics.
+
+    fmus: model name -> FMU file (default: `find_fmus(None)`). quiet: no progress bar.
+    Raises ConfigurationError (nothing written) when the run cannot start; otherwise the status
+    in the returned metrics says how it ended (completed, diverged, failed, interrupted).
+    """
+    if scenario.engine not in ENGINES:
+        raise ConfigurationError(f"unknown engine '{scenario.engine}' (choose from {', '.join(ENGINES)})")
+    fmus = find_fmus(None) if fmus is None else fmus
+    values = scenario.values()
+    settings = {"case": scenario.case, "controller": scenario.controller, "alpha": alpha_as_run(values),
+                "engine": scenario.engine, "master": scenario.master if scenario.engine == "cosim" else None,
+                "stop_time": scenario.stop_time, "step": scenario.step,
+                "output_interval": scenario.effective_output_interval() or scenario.step}
+    return run_recorded(out_dir, scenario.name, 0.0, scenario.stop_time, quiet, settings, values,
+                         lambda sink, progress, stop: ENGINES[scenario.engine](scenario, fmus, sink, progress, stop))
+
+
+def run_recorded(out_dir: Path, label: str, start_time: float, stop_time: float, quiet: bool,
+                  settings: Dict[str, object], values: Mapping[VariableRef, object],
+                  engine: Callable[..., Outcome]) -> Dict[str, object]:
+    """Run ``engine(sink, progress, stop)`` writing the results into `out_dir`; write and return the
+    metrics: `settings`, how the run ended, the loop metrics, the start values `values`, the inquired
+    constants and the warnings."""
+    out_dir = Path(out_dir)
+    sink = ResultSink(out_dir)
+    progress = progress_for(start_time, stop_time, label, quiet)
+    stop = StopRequest()
+    wall0 = time.perf_counter()
+    try:
+        with stop.on_sigint():
+            outcome = engine(sink, progress, stop)
+    finally:
+        sink.close()
+        progress.close()
+    metrics = {
+        **settings,
+        "macro_steps": outcome.macro_steps,
+        "wall_time_s": time.perf_counter() - wall0,
+        "status": outcome.status,
+        "t_end": outcome.t_end,
+        "message": outcome.message,
+        "deflection_ratio_limit": outcome.constants.get(LIMIT_NAME),
+        **({} if outcome.step_control is None else {"step_control": outcome.step_control}),
+        **(sink.metrics.result() if sink.metrics is not None else {}),
+        "parameters": {str(ref): value for ref, value in values.items()},
+        "constants": outcome.constants,
+        "warnings": outcome.warnings,
+    }
+    write_json(out_dir / METRICS_JSON, metrics)
+    return metrics
+
+
+def alpha_as_run(values: Mapping[VariableRef, object]) -> Optional[float]:
+    """alpha as run: the start value of plant.alpha (an override wins over the scenario's alpha)."""
+    value = values.get(VariableRef(PLANT, "alpha"))
+    return None if value is None else float(value)
+
+
+def write_json(path: Path, data: Dict[str, object]) -> None:
+    """Write through a temporary file renamed into place; non-finite numbers become null."""
+    def clean(value):
+        if isinstance(value, float) and not math.isfinite(value):
+            return None
+        if isinstance(value, dict):
+            return {k: clean(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [clean(v) for v in value]
+        return value
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        json.dump(clean(data), f, indent=2)
+        f.write("\n")
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)

@@ -1,0 +1,247 @@
+"""Build the project's FMUs from the sources in ``fmus/``.
+
+Each FMU carries its own copy of the ``fmus`` package under a name unique to the model and version
+(``flexarm_FlexibleArm_0_1_0``), so several FMUs can live in one Python process, plus a one-class
+slave script that pythonfmu's binary instantiates. pythonfmu's builder writes the FMU; the result is
+then rewritten with sorted entries and fixed timestamps, and on Linux its binary is moved aside to
+``binaries/linux64/pythonfmu-export.so`` behind our loader (``fmus/loader/flexarm_loader.c``), which
+makes the FMU loadable by C hosts without Python and reports input errors as fmi2Error.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import warnings
+import zipfile
+from pathlib import Path
+from typing import Dict, Mapping, Optional
+
+import pythonfmu
+from pythonfmu.builder import FmuBuilder
+
+import flexarm.fmus
+from flexarm.fmus.c_compiler import find_c_compiler
+from flexarm.fmus.plant import native_library
+from flexarm.fmus.slave_base import PACKAGE_VERSION
+from flexarm.orchestration.errors import BuildError
+
+#: Every FMU of the project: (model name = class name = modelIdentifier, module defining the class).
+FMU_REGISTRY = (
+    ("FlexibleArm", "flexarm.fmus.plant.slave"),
+    ("NNTipController", "flexarm.fmus.controller.slave"),
+    ("LewisNNController", "flexarm.fmus.controller.slave"),
+    ("TipTrajectory", "flexarm.fmus.reference.slave"),
+)
+
+FMUS_PACKAGE = flexarm.fmus.__name__
+FMUS_DIR = Path(flexarm.fmus.__file__).resolve().parent
+LOADER_SOURCE = FMUS_DIR / "loader" / "flexarm_loader.c"
+LOADER_FLAGS = ("-shared", "-fPIC", "-O2", "-fvisibility=hidden")
+LOADER_LIBS = ("-ldl", "-lpthread")
+INNER_BINARY = "pythonfmu-export.so"
+PYTHON_SETTINGS = "flexarm_python.txt"
+REQUIREMENTS = "numpy>=1.24\n"
+STAMP = ".build-stamp"
+#: Timestamp of every zip entry, for reproducible archives (the earliest one zip can store).
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+_IGNORED = shutil.ignore_patterns("__pycache__", "*.pyc")
+
+
+
+def package_name(model: str) -> str:
+    """Name of the copy of the ``fmus`` package inside the FMU of `model`."""
+    return f"flexarm_{model}_{PACKAGE_VERSION.replace('.', '_')}"
+
+
+def python_settings() -> str:
+    """Contents of resources/flexarm_python.txt: where the loader finds Python when the host has none."""
+    library = ""
+    if sysconfig.get_config_var("Py_ENABLE_SHARED"):
+        libdir = Path(sysconfig.get_config_var("LIBDIR") or "")
+        for name in (sysconfig.get_config_var("INSTSONAME"), sysconfig.get_config_var("LDLIBRARY")):
+            if name and (libdir / name).is_file():
+                library = str(libdir / name)
+                break
+    paths = dict.fromkeys([sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]])
+    return (f"LIBPYTHON={library}\nPYTHONHOME={sys.base_prefix}\n"
+            f"PYTHONPATH={os.pathsep.join(paths)}\n")
+
+
+def source_digest() -> str:
+    """Hash of everything an FMU is made of: the fmus/ sources (loader included), this builder,
+    the pythonfmu version and the recorded Python settings."""
+    digest = hashlib.sha256()
+    for path in sorted(p for p in FMUS_DIR.rglob("*") if p.is_file() and "__pycache__" not in p.parts):
+        digest.update(str(path.relative_to(FMUS_DIR)).encode() + b"\0" + path.read_bytes() + b"\0")
+    digest.update(Path(__file__).read_bytes())
+    digest.update(pythonfmu.__version__.encode() + python_settings().encode())
+    return digest.hexdigest()
+
+
+def compile_c(what: str, compiler: str, arguments) -> None:
+    command = [compiler, *map(str, arguments)]
+    result = subprocess.run(command, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise BuildError(f"compiling {what} failed:\n{' '.join(command)}\n{result.stderr}")
+
+
+def compile_loader(work_dir: Path) -> Optional[Path]:
+    """Compile the loader library with the system C compiler; None (with a warning) if there is none."""
+    if not sys.platform.startswith("linux"):
+        return None
+    compiler = find_c_compiler()
+    if compiler is None:
+        warnings.warn("no C compiler found: the FMUs keep pythonfmu's own binary, which C hosts without "
+                      "Python cannot load and which reports input errors as fmi2OK")
+        return None
+    output = work_dir / "flexarm_loader.so"
+    compile_c("the FMU loader", compiler, [*LOADER_FLAGS, "-o", output, LOADER_SOURCE, *LOADER_LIBS])
+    return output
+
+
+def _slave_script(model: str, module: str) -> str:
+    """The script pythonfmu instantiates: a subclass (deepest in the hierarchy, same name) of the model.
+
+    If the FMU's package is already imported from a directory that no longer exists, it is imported
+    again from this copy.
+
+    pythonfmu 0.7.0's binary executes this file in the module's namespace on every fmi2Instantiate and
+    then releases a reference to that namespace which it never took; without a reference to spare, the
+    namespace is freed and the next instantiation crashes. The script therefore adds one reference per
+    execution.
+    """
+    package = package_name(model)
+    package_module = package + module[len(FMUS_PACKAGE):]
+    return (f'"""FMU entry point of {model}."""\n'
+            "import os\nimport sys\n\n"
+            "# A copy of this FMU extracted elsewhere may have been imported into this interpreter and its\n"
+            "# directory removed since (fmpy deletes what it extracted): its modules could no longer import\n"
+            "# the submodules they load on demand, so this copy is imported afresh.\n"
+            f'_loaded = sys.modules.get("{package}")\n'
+            "if _loaded is not None and not all(os.path.isdir(p) for p in _loaded.__path__):\n"
+            f'    for _name in [n for n in sys.modules if n == "{package}" or n.startswith("{package}.")]:\n'
+            "        del sys.modules[_name]\n\n"
+            f"from {package_module} import {model} as _Model\n\n"
+            "# pythonfmu's binary releases one reference to this namespace per instantiation: provide it.\n"
+            '_namespace_references = globals().setdefault("_namespace_references", [])\n'
+            "_namespace_references.append(globals())\n\n\n"
+            f"class {model}(_Model):\n"
+            f'    """{model} as packaged in this FMU."""\n')
+
+
+def _module_file(package_dir: Path, module: str) -> Path:
+    relative = Path(*module[len(FMUS_PACKAGE) + 1:].split("."))
+    return package_dir / relative.with_suffix(".py")
+
+
+def _forget_modules(*prefixes: str) -> None:
+    """Drop modules imported from the temporary build directory, so a later build imports afresh."""
+    for name in [n for n in sys.modules if any(n == p or n.startswith(p + ".") for p in prefixes)]:
+        del sys.modules[name]
+
+
+def write_zip_entry(archive: zipfile.ZipFile, name: str, data: bytes, executable: bool = False) -> None:
+    """Add `name` with the fixed timestamp and permissions of a reproducible archive."""
+    info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.external_attr = (0o755 if executable else 0o644) << 16
+    archive.writestr(info, data)
+
+
+def _finish_archive(raw: Path, target: Path, model: str, loader: Optional[Path]) -> None:
+    """Rewrite pythonfmu's FMU: sorted entries, fixed timestamps, requirements, Python settings and loader."""
+    native = f"binaries/linux64/{model}.so"
+    with zipfile.ZipFile(raw) as source:
+        entries = {name: source.read(name) for name in source.namelist() if not name.endswith("/")}
+    entries["resources/requirements.txt"] = REQUIREMENTS.encode()
+    entries[f"resources/{PYTHON_SETTINGS}"] = python_settings().encode()
+    if loader is not None:
+        entries[f"binaries/linux64/{INNER_BINARY}"] = entries.pop(native)
+        entries[native] = loader.read_bytes()
+    partial = target.with_name(f".{target.name}.partial")
+    with zipfile.ZipFile(partial, "w") as archive:
+        for name in sorted(entries):
+            write_zip_entry(archive, name, entries[name], executable=name.startswith("binaries/"))
+    os.replace(partial, target)
+
+
+def build_fmu(model: str, module: str, out_dir: Path, loader: Optional[Path],
+              extra_modules: Mapping[str, Path] = {}) -> Path:
+    """Build ``<out_dir>/<model>.fmu`` from class `model` of `module` (a module of the flexarm.fmus package).
+
+    `extra_modules` maps paths inside the package copy to files added to it (used for test models).
+    `loader` is the compiled loader library, or None to keep pythonfmu's binary.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    package = package_name(model)
+    with tempfile.TemporaryDirectory(prefix="flexarm_build_") as work:
+        work_dir = Path(work)
+        package_dir = work_dir / package
+        shutil.copytree(FMUS_DIR, package_dir, ignore=_IGNORED)
+        for relative, source in extra_modules.items():
+            shutil.copy2(source, package_dir / relative)
+        if not _module_file(package_dir, module).is_file():
+            raise BuildError(f"{model}: module {module} does not exist")
+        _add_plant_library(package_dir, module)
+        script = work_dir / f"flexarm_{model}_slave.py"
+        script.write_text(_slave_script(model, module))
+        raw = work_dir / "raw" / f"{model}.fmu"
+        try:
+            FmuBuilder.build_FMU(script, dest=raw, project_files=[package_dir])
+        finally:
+            if str(work_dir) in sys.path:
+                sys.path.remove(str(work_dir))
+            _forget_modules(package, script.stem)
+        target = out_dir / f"{model}.fmu"
+        _finish_archive(raw, target, model, loader)
+    return target
+
+
+def _add_plant_library(package_dir: Path, module: str) -> None:
+    """Put the compiled plant library (see fmus.plant.native_library) into the plant's FMU.
+
+    Without a C compiler the FMU runs the library's plain-Python twin, much slower.
+    """
+    if not module.startswith("flexarm.fmus.plant."):
+        return
+    library = native_library.cached_library()
+    if library is None:
+        warnings.warn("no C compiler: FlexibleArm.fmu will run its slow plain-Python integrator")
+        return
+    shutil.copy2(library, package_dir / "plant" / "native" / native_library.LIBRARY_NAME)
+
+
+def _stamp_current(out_dir: Path, digest: str, models) -> bool:
+    stamp = out_dir / STAMP
+    return (stamp.is_file() and stamp.read_text() == digest
+            and all((out_dir / f"{model}.fmu").is_file() for model in models))
+
+
+def build_fmus(out_dir: Path = Path("build/fmus"), force: bool = False) -> Dict[str, Path]:
+    """Build every FMU of `FMU_REGISTRY` into `out_dir`.
+
+    Unless `force`, FMUs already built from identical sources (see `source_digest`) are kept.
+    Returns {model name: FMU path}; raises BuildError when a compiler or pythonfmu step fails.
+    """
+    out_dir = Path(out_dir)
+    models = [model for model, _ in FMU_REGISTRY]
+    digest = source_digest()
+    if force or not _stamp_current(out_dir, digest, models):
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / STAMP).unlink(missing_ok=True)
+        with tempfile.TemporaryDirectory(prefix="flexarm_loader_") as work:
+            loader = compile_loader(Path(work))
+            for model, module in FMU_REGISTRY:
+                build_fmu(model, module, out_dir, loader)
+        (out_dir / STAMP).write_text(digest)
+    return {model: out_dir / f"{model}.fmu" for model in models}
+
+
+def ensure_fmus(out_dir: Path = Path("build/fmus")) -> Dict[str, Path]:
+    """The FMUs in `out_dir`, rebuilt only if missing or built from other sources."""
+    return build_fmus(out_dir, force=False)
