@@ -1,17 +1,54 @@
-"""Session fixtures: the FMUs are built once per test session, into a temporary directory."""
+"""Session fixtures and the test tiers.
+
+The FMUs are built once per test session, into temporary directories. Tiers (markers registered in
+pyproject.toml): ``needs_fmus`` for a test that builds or runs FMUs (given automatically to every
+test using one of `FMU_FIXTURES`; a test that builds FMUs without being marked fails, so
+``pytest -m "not needs_fmus"`` never needs a C compiler or an FMU build), ``slow`` for the longest
+tests, ``dask`` for tests that start a Dask cluster.
+"""
 from pathlib import Path
 
 import pytest
+from pythonfmu.builder import FmuBuilder
 
 from flexarm.orchestration.packaging.build import build_fmu, build_fmus, compile_loader
+from flexarm.orchestration.packaging.stand_ins import build_stand_ins
 
 TESTS_DIR = Path(__file__).resolve().parent
+#: Fixtures that build FMUs: a test using one of them is in the needs_fmus tier.
+FMU_FIXTURES = {"fmu_dir", "demo_fmu", "failing_fmus", "loop_fmus"}
+#: Fixtures that start a Dask cluster (tests/orchestration/studies/test_sweep.py): the dask tier.
+DASK_FIXTURES = {"client", "compared_sweep"}
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        fixtures = set(getattr(item, "fixturenames", ()))
+        if FMU_FIXTURES & fixtures:
+            item.add_marker(pytest.mark.needs_fmus)
+        if DASK_FIXTURES & fixtures:
+            item.add_marker(pytest.mark.dask)
+
+
+@pytest.fixture(autouse=True)
+def _fmu_builds_only_in_the_fmu_tier(request, monkeypatch):
+    """Outside the needs_fmus tier, building an FMU is an error that names the marker to add."""
+    if request.node.get_closest_marker("needs_fmus") is None:
+        def refuse(*args, **kwargs):
+            raise AssertionError(f"{request.node.nodeid} builds an FMU: mark it needs_fmus")
+        monkeypatch.setattr(FmuBuilder, "build_FMU", refuse)
 
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory) -> dict:
     """{model name: path} of every FMU of the project, freshly built."""
     return build_fmus(tmp_path_factory.mktemp("fmus"))
+
+
+@pytest.fixture(scope="session")
+def loop_fmus(tmp_path_factory) -> dict:
+    """{model name: path} of the stand-in FMUs of `packaging.stand_ins` (trivial dynamics)."""
+    return build_stand_ins(tmp_path_factory.mktemp("loop_fmus"))
 
 
 @pytest.fixture(scope="session")

@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import pytest
-from fmus_for_tests import loop_fmus, stand_in_dir
 
 from flexarm.orchestration.engines.metrics import ExactSum, LoopMetrics, TailMax
 from flexarm.orchestration.engines.runner import find_fmus
 from flexarm.orchestration.engines.scenarios import make_scenario, paper_scenarios
+from flexarm.orchestration.packaging.stand_ins import stand_in_dir
 from flexarm.orchestration.studies.long_runs import (
     CHECKPOINT_FRACTIONS,
     ENERGY_TOLERANCES,
@@ -23,8 +23,8 @@ from flexarm.orchestration.studies.long_runs import (
 ENERGY_DRIFT = 1e-4
 
 
-def test_stand_in_loop_stays_bounded_with_flat_memory(tmp_path_factory, tmp_path):
-    fmus = find_fmus(stand_in_dir(loop_fmus(tmp_path_factory), tmp_path / "fmus"))
+def test_stand_in_loop_stays_bounded_with_flat_memory(loop_fmus, tmp_path):
+    fmus = find_fmus(stand_in_dir(loop_fmus, tmp_path / "fmus"))
     report = closed_loop_check(make_scenario(1, "proposed", step=2e-3), fmus, tmp_path, stop_time=10.0)
     assert report["status"] == "completed" and report["bounded_over_screen_time"]
     assert report["rows"] == 101                      # every 0.1 s, streamed to the CSV

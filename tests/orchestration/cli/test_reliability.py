@@ -17,7 +17,6 @@ import pytest
 from fmpy import read_model_description
 from fmpy.util import read_csv
 from fmpy_host import FmpyInstance, status_of
-from fmus_for_tests import loop_fmus, stand_in_dir
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
@@ -27,6 +26,7 @@ from flexarm.orchestration.cosim.recorder import CsvRecorder
 from flexarm.orchestration.engines.runner import METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario, write_json
 from flexarm.orchestration.engines.scenarios import make_scenario
 from flexarm.orchestration.errors import DIVERGED, FAILED, ConfigurationError
+from flexarm.orchestration.packaging.stand_ins import stand_in_dir
 
 MODELS = ("FlexibleArm", "NNTipController", "LewisNNController", "TipTrajectory")
 OK, DISCARD, ERROR, FATAL = 0, 2, 3, 4
@@ -251,9 +251,9 @@ def test_blown_up_gains_end_the_run_as_diverged_with_its_rows(fmu_dir, tmp_path)
     _assert_kept_up_to_the_end(tmp_path, metrics, scenario.stop_time)
 
 
-def test_a_non_finite_output_ends_the_run_as_diverged(tmp_path_factory, tmp_path):
+def test_a_non_finite_output_ends_the_run_as_diverged(loop_fmus, tmp_path):
     """The stand-in arm reports nothing wrong: the master itself notices the overflow."""
-    fmus = find_fmus(stand_in_dir(loop_fmus(tmp_path_factory), tmp_path / "fmus"))
+    fmus = find_fmus(stand_in_dir(loop_fmus, tmp_path / "fmus"))
     scenario = make_scenario(1, "proposed", stop_time=1.0, step=1e-3, overrides=(("controller.Kp", "1e308"),))
     metrics = run_scenario(scenario, tmp_path / "out", fmus=fmus)
     assert metrics["status"] == DIVERGED and "became non-finite" in metrics["message"]
@@ -291,8 +291,8 @@ def test_real_loop_results_are_byte_reproducible(fmu_dir, tmp_path):
 # -- (e) communication step control -------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def stand_ins(tmp_path_factory):
-    return find_fmus(stand_in_dir(loop_fmus(tmp_path_factory), tmp_path_factory.mktemp("stand_ins")))
+def stand_ins(loop_fmus, tmp_path_factory):
+    return find_fmus(stand_in_dir(loop_fmus, tmp_path_factory.mktemp("stand_ins")))
 
 
 def _stand_in_run(stand_ins, out_dir, step, **options):

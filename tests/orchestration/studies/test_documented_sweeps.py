@@ -9,7 +9,7 @@ import pytest
 from flexarm.orchestration.engines.runner import run_scenario
 from flexarm.orchestration.studies import sweep
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 STUDIES = ("stability_map", "payload", "learning_rates")
 #: Runs made again per table: the shortest ones of each engine (they diverge within a second).
 RERUNS_PER_ENGINE = 2

@@ -157,6 +157,7 @@ def test_closed_loop_products_and_an_ssp_check(closed_loop):
     assert {row[name].status for name in CHECKS if name not in ("validate", "simulate")} == {NA}
 
 
+@pytest.mark.slow
 def test_every_closed_loop_fmu_and_ssp_passes(closed_loop):
     """`flexarm check --all` on every paper case's closed-loop FMU and SSP package (short runs)."""
     results = check_fmus(sorted(closed_loop.values()), stop_time=0.002)

@@ -18,7 +18,7 @@ FMI_ERROR, FMI_DISCARD = 3, 2
 
 def _load_demo_module():
     # The demo module imports ".slave_base" relatively, as it does inside the FMU's package copy.
-    path = Path(__file__).with_name("demo_slave.py")
+    path = Path(__file__).resolve().parents[1] / "demo_slave.py"
     spec = importlib.util.spec_from_file_location("flexarm.fmus.demo_slave", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

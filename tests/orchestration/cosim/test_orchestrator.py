@@ -8,7 +8,6 @@ import zipfile
 import numpy as np
 import pytest
 from fmpy.util import read_csv
-from fmus_for_tests import loop_fmus, stand_in_dir
 
 from flexarm.orchestration.cosim import master
 from flexarm.orchestration.cosim.system import Connection, SystemSpec, VariableRef, plan_system
@@ -23,11 +22,12 @@ from flexarm.orchestration.engines.scenarios import (
     paper_scenarios,
 )
 from flexarm.orchestration.errors import ConfigurationError
+from flexarm.orchestration.packaging.stand_ins import stand_in_dir
 
 
 @pytest.fixture(scope="session")
-def fakes(tmp_path_factory):
-    return loop_fmus(tmp_path_factory)
+def fakes(loop_fmus):
+    return loop_fmus
 
 
 @pytest.fixture(scope="session")

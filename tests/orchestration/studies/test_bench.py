@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,7 +11,7 @@ import pytest
 
 from flexarm.orchestration.studies.bench import REFERENCE, median_of, per_call_us
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 
 
 def _positive(value) -> bool:
@@ -23,9 +22,8 @@ def _positive(value) -> bool:
 def quick_bench(fmu_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "bench.json"
     fmus = Path(next(iter(fmu_dir.values()))).parent
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
     done = subprocess.run([sys.executable, "-m", "flexarm.orchestration.cli", "bench", "--quick", "--fmus", str(fmus),
-                           "--json", str(out)], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+                           "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     return json.loads(out.read_text()), done.stdout
 
@@ -91,6 +89,8 @@ def test_per_call_time_is_positive():
     assert _positive(per_call_us(lambda: sum(range(100)), seconds=0.001, repeats=3))
 
 
+@pytest.mark.slow
+@pytest.mark.dask
 def test_sweep_throughput_with_one_and_two_workers(fmu_dir):
     from flexarm.orchestration.studies.bench import sweep_throughputs
     rates = sweep_throughputs(fmu_dir)

@@ -14,7 +14,7 @@ from flexarm.orchestration.cosim.system import plan_system
 from flexarm.orchestration.errors import ConfigurationError
 from flexarm.orchestration.studies import sweep
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "sweeps"
+EXAMPLES = Path(__file__).resolve().parents[3] / "examples" / "sweeps"
 
 STOP_TIME = 0.01
 COMPARED_SPEC = f"""
@@ -312,6 +312,7 @@ def test_stability_map_of_a_two_axis_grid(compared_sweep, tmp_path):
     assert {p.name for p in written} >= {"metrics_vs_alpha.png", "metrics_vs_plant_m_p.png", "summary.md"}
 
 
+@pytest.mark.dask
 def test_sweep_throughput_is_a_rate(fmu_dir):
     rate = sweep.sweep_throughput(1, runs=1, stop_time=0.002, fmus=fmu_dir)
     assert 0 < rate < float("inf")

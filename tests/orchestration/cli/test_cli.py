@@ -12,14 +12,15 @@ from pathlib import Path
 
 import pytest
 from fmpy.util import read_csv
-from fmus_for_tests import loop_fmus, stand_in_dir
 
-REPO = Path(__file__).resolve().parents[1]
+from flexarm.orchestration.packaging.stand_ins import stand_in_dir
+
+REPO = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="session")
-def fakes(tmp_path_factory):
-    return loop_fmus(tmp_path_factory)
+def fakes(loop_fmus):
+    return loop_fmus
 
 
 @pytest.fixture(scope="session")
@@ -33,7 +34,7 @@ def _command(fmus: Path, out: Path, *extra: str):
 
 
 def flexarm(fmus: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    env = dict(os.environ)
     return subprocess.run(_command(fmus, out, *extra), cwd=REPO, env=env, capture_output=True, text=True,
                           timeout=120)
 
@@ -142,7 +143,7 @@ def test_ssp_package_runs_like_its_case(fmus, tmp_path, capsys):
 
 
 def test_ctrl_c_keeps_what_was_computed(fmus, tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    env = dict(os.environ)
     command = _command(fmus, tmp_path, "--stop-time", "1000")
     process = subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

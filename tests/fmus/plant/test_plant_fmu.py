@@ -52,6 +52,7 @@ def _plain_response(params, tau_of_t, stop, step):
     return np.array(ys)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signal", ["constant", "sinusoid"])
 def test_standalone_simulation_matches_plain_model(arm_fmu, signal):
     stop, step = 1.0, 0.01

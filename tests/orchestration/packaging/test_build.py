@@ -16,7 +16,7 @@ from flexarm.orchestration.errors import BuildError
 from flexarm.orchestration.packaging import build
 from flexarm.orchestration.packaging.build import FMU_REGISTRY, build_fmu, build_fmus, compile_loader, ensure_fmus
 
-TESTS_DIR = Path(__file__).resolve().parent
+TESTS_DIR = Path(__file__).resolve().parents[2]
 DEMO = dict(extra_modules={"demo_slave.py": TESTS_DIR / "demo_slave.py"})
 
 
@@ -40,6 +40,7 @@ def test_archive_layout(demo_fmu):
         assert f"from {package}.demo_slave import DemoSlave as _Model" in script
 
 
+@pytest.mark.needs_fmus
 def test_build_is_reproducible(tmp_path, monkeypatch):
     monkeypatch.setenv("SOURCE_DATE_EPOCH", "1700000000")
     loader = compile_loader(tmp_path)
@@ -54,6 +55,7 @@ def test_missing_module_is_an_error(tmp_path):
         build_fmu("Nothing", "flexarm.fmus.no_such_module", tmp_path, loader=None)
 
 
+@pytest.mark.needs_fmus
 def test_without_compiler_pythonfmu_binary_is_kept(tmp_path, monkeypatch):
     monkeypatch.delenv("CC", raising=False)
     monkeypatch.setattr(build.shutil, "which", lambda name: None)
