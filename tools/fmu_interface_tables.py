@@ -1,4 +1,4 @@
-"""Print the README's FMU interface tables (markdown) from the built FMUs' modelDescriptions.
+"""Print the FMU interface tables of docs/fmu-interfaces.md (markdown) from the built FMUs' modelDescriptions.
 
 Run from the repository root after `flexarm build`:  python tools/fmu_interface_tables.py [build/fmus]
 Array elements are folded into one row per base name (``tau[i]``, ``delta[i,j]``).
