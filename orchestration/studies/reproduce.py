@@ -38,6 +38,7 @@ from flexarm.orchestration.engines.zeros import zeros_summary
 from flexarm.orchestration.errors import DIVERGED, NOT_RUN, ConfigurationError
 from flexarm.orchestration.studies import figures, report
 from flexarm.orchestration.studies.divergence import classify
+from flexarm.orchestration.studies.output_lock import output_lock
 
 SUMMARY_JSON = "metrics.json"
 REPORT_MD = "report.md"
@@ -254,8 +255,14 @@ def reproduce(out_dir: Path, fmus: Optional[Mapping[str, Path]], *, stop_time: f
     runs already in `out_dir` (`stored_runs`). stop_time, step: of every run. workers: runs in
     parallel processes (default: the number of CPUs). quiet: no progress lines.
     Returns the summary written to metrics.json (runs, evidence, the paper's claims and verdicts).
+    Raises ConfigurationError when another command is writing into `out_dir` (`output_lock`).
     """
-    out_dir = Path(out_dir)
+    with output_lock(out_dir, "flexarm reproduce"):
+        return _reproduce(Path(out_dir), fmus, stop_time, step, workers, quiet)
+
+
+def _reproduce(out_dir: Path, fmus: Optional[Mapping[str, Path]], stop_time: float, step: float,
+               workers: Optional[int], quiet: bool) -> Dict[str, object]:
     workers = workers or os.cpu_count() or 1
     progress = _Progress(quiet)
     scenarios = paper_scenarios(stop_time=stop_time, step=step)
