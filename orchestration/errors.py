@@ -20,6 +20,15 @@ class BuildError(RuntimeError):
     """An FMU could not be built."""
 
 
+class ResultsWriteError(Exception):
+    """Writing a results file failed (a full disk, a folder gone): the message names the file and says
+    what of it is kept (whole rows only)."""
+
+    def __init__(self, path, error: OSError, kept: str = ""):
+        super().__init__(f"writing {path} failed: {error.strerror or error}" + (f"; {kept}" if kept else ""))
+        self.path = path
+
+
 class CheckFailed(Exception):
     """A check found a problem (the message says which)."""
 

@@ -12,7 +12,7 @@ import sys
 from typing import List, Optional
 
 from flexarm.orchestration.cli.exit_codes import EXIT_CONFIGURATION, EXIT_FAILED
-from flexarm.orchestration.errors import BuildError, ConfigurationError
+from flexarm.orchestration.errors import BuildError, ConfigurationError, ResultsWriteError
 
 #: command -> (module of this package, help line of ``flexarm --help``).
 COMMAND_MODULES = {
@@ -54,6 +54,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     except ConfigurationError as e:
         print(f"flexarm: error: {e}", file=sys.stderr)
         return EXIT_CONFIGURATION
+    except ResultsWriteError as e:
+        print(f"flexarm: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
     except BuildError as e:
         print(f"flexarm: error: building the FMUs failed: {e}", file=sys.stderr)
         return EXIT_FAILED

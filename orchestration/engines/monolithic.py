@@ -55,7 +55,7 @@ from flexarm.orchestration.cosim.system import plan_system
 from flexarm.orchestration.engines.closed_loop import N_JOINTS, ClosedLoop, Mode, configured_slaves
 from flexarm.orchestration.engines.scenarios import TRAJECTORY, Scenario
 from flexarm.orchestration.engines.zeros import linearise
-from flexarm.orchestration.errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED
+from flexarm.orchestration.errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ResultsWriteError
 
 METHODS = {"LSODA": LSODA, "BDF": BDF, "Radau": Radau}
 #: Method for a law with a switching term, and for a smooth law (see the module docstring).
@@ -157,6 +157,8 @@ class _Run:
             return self._end(DIVERGED, str(diverged))
         except KeyboardInterrupt:       # no handler installed (not the main thread)
             return self._end(INTERRUPTED, "interrupted by the user")
+        except ResultsWriteError:
+            raise
         except Exception as error:      # a fault in the model code: reported like an FMU error
             return self._end(FAILED, f"{type(error).__name__}: {error} after t={time_label(self.t)} s")
         return Outcome(COMPLETED, time_label(self.grid[-1]), "", self.steps)

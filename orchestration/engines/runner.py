@@ -21,6 +21,7 @@ import math
 import os
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Dict, Mapping, Optional, Sequence
 
@@ -32,7 +33,7 @@ from flexarm.orchestration.cosim.step_control import StepControl
 from flexarm.orchestration.cosim.system import SystemSpec, VariableRef, plan_system
 from flexarm.orchestration.engines.metrics import LIMIT_NAME, LoopMetrics
 from flexarm.orchestration.engines.scenarios import ENGINE_NAMES, PLANT, Scenario
-from flexarm.orchestration.errors import ConfigurationError
+from flexarm.orchestration.errors import FAILED, ConfigurationError, ResultsWriteError
 
 RESULTS_CSV = "results.csv"
 METRICS_JSON = "metrics.json"
@@ -132,12 +133,22 @@ def run_recorded(out_dir: Path, label: str, start_time: float, stop_time: float,
     progress = progress_for(start_time, stop_time, label, quiet)
     stop = StopRequest()
     wall0 = time.perf_counter()
+    failure: Optional[ResultsWriteError] = None
     try:
         with stop.on_sigint():
             outcome = engine(sink, progress, stop)
+    except ResultsWriteError as error:
+        failure, outcome = error, Outcome(FAILED, start_time)
     finally:
-        sink.close()
+        try:
+            sink.close()
+        except ResultsWriteError as error:
+            failure = failure or error
         progress.close()
+    if failure is not None:       # the run stops where the kept rows end, and says which file failed
+        kept = sink.recorder.kept_time if sink.recorder is not None else None
+        outcome = replace(outcome, status=FAILED, message=str(failure),
+                          t_end=start_time if kept is None else kept)
     metrics = {
         **settings,
         "macro_steps": outcome.macro_steps,
@@ -163,7 +174,9 @@ def alpha_as_run(values: Mapping[VariableRef, object]) -> Optional[float]:
 
 
 def write_json(path: Path, data: Dict[str, object]) -> None:
-    """Write through a temporary file renamed into place; non-finite numbers become null."""
+    """Write through a temporary file renamed into place; non-finite numbers become null.
+
+    Raises ResultsWriteError (naming `path`) when the file cannot be written; an older file stays as it was."""
     def clean(value):
         if isinstance(value, float) and not math.isfinite(value):
             return None
@@ -173,10 +186,16 @@ def write_json(path: Path, data: Dict[str, object]) -> None:
             return [clean(v) for v in value]
         return value
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(clean(data), f, indent=2)
-        f.write("\n")
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
+    text = json.dumps(clean(data), indent=2) + "\n"
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except OSError as error:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        raise ResultsWriteError(path, error) from None
