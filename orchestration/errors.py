@@ -9,7 +9,6 @@ fmi2Warning), `cosim.master.StepFault` and `cosim.stopped_by_discard.StoppedByDi
 #: How a run ended. ``diverged`` is a result of the loop (non-finite or out-of-model outputs, or an
 #: FMU's fmi2Discard with a reason), ``failed`` an FMU error, ``not run`` a run a study never started.
 COMPLETED, DIVERGED, FAILED, INTERRUPTED, NOT_RUN = "completed", "diverged", "failed", "interrupted", "not run"
-RUN_STATUSES = (COMPLETED, DIVERGED, FAILED, INTERRUPTED, NOT_RUN)
 
 
 class ConfigurationError(Exception):

@@ -12,7 +12,7 @@ from the clamped-mass eigenproblem (``modes``). The output of the paper is the r
 The model assumes small deflections (linear beam theory, no centrifugal stiffening); ``deflection_ratio``
 |d_i| / l_i measures how far a state is from that assumption.
 """
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 import math
 
 import numpy as np
@@ -216,8 +216,3 @@ class ArmModel:
             i = int(np.argmax(ratio))
             return f"|d[{i + 1}]| / l[{i + 1}] = {ratio[i]:.3g} exceeds divergence_ratio = {divergence_ratio:g}"
         return None
-
-    def with_parameters(self, **changes):
-        """A new model with some parameters changed."""
-        return ArmModel(replace(self.params, **changes))
-

@@ -33,6 +33,12 @@ def status_name(status: int) -> str:
     return STATUS_NAMES[status] if 0 <= status < len(STATUS_NAMES) else f"status {status}"
 
 
+def can_roll_back(description: ModelDescription) -> bool:
+    """Whether an FMU of this model description declares fmi2GetFMUstate / fmi2SetFMUstate, which
+    `FmuUnit.save_state` and `FmuUnit.restore_state` call."""
+    return bool(description.coSimulation.canGetAndSetFMUstate)
+
+
 class FmuCallError(Exception):
     """An FMI call returned fmi2Discard, fmi2Error or fmi2Fatal.
 
@@ -123,10 +129,6 @@ class FmuUnit:
         """Remember that `function` returned `status` and describe it."""
         self.last_status = max(self.last_status, status)
         return FmuCallError(self, function, status, time)
-
-    def can_roll_back(self) -> bool:
-        """Whether the FMU declares fmi2GetFMUstate / fmi2SetFMUstate."""
-        return bool(self.description.coSimulation.canGetAndSetFMUstate)
 
     def save_state(self, time: float):
         """fmi2GetFMUstate: a handle to a copy of the instance's state, freed by `free_state`."""

@@ -34,7 +34,7 @@ from typing import ClassVar, List, Optional, Sequence, Tuple
 
 from fmpy.fmi2 import fmi2Discard
 
-from flexarm.orchestration.cosim.fmu_unit import FmuCallError
+from flexarm.orchestration.cosim.fmu_unit import FmuCallError, can_roll_back
 from flexarm.orchestration.cosim.master import (
     Outcome,
     Port,
@@ -75,7 +75,7 @@ class StepControl:
         if unknown:
             raise ConfigurationError(f"step control compares the outputs of unknown instance(s) {', '.join(unknown)}")
         for unit in plan.units:
-            if not unit.description.coSimulation.canGetAndSetFMUstate:
+            if not can_roll_back(unit.description):
                 raise ConfigurationError(f"step control needs fmi2GetFMUstate/fmi2SetFMUstate, which {unit.name} "
                                          f"({unit.description.modelName}) does not provide")
 

@@ -115,7 +115,7 @@ class _Run:
         self.grid, self.solver_class, self.rtol, self.atol = grid, solver_class, rtol, atol
         self.t, self.s, self.mode = grid[0], loop.s0.copy(), loop.initial_mode(grid[0], loop.s0)
         self.next_row = 0                               # index in `grid` of the next row to write
-        self.steps = self.crossings = self.slidings = 0
+        self.steps = 0
         self.last_crossing = [-math.inf] * N_JOINTS
         self.peak_error = np.full(N_JOINTS, np.inf)    # max |e_i| seen since the last crossing of joint i
 
@@ -233,14 +233,12 @@ class _Run:
         if mode.sliding[i]:                      # the equivalent torque left the range: sign held
             self.mode = mode.with_sign(i, loop.switched_sign(t, s, mode, i))
             return
-        self.crossings += 1
         interval, self.last_crossing[i] = t - self.last_crossing[i], t
         peak, self.peak_error[i] = self.peak_error[i], 0.0
         if interval < CHATTER_INTERVAL and peak < CHATTER_AMPLITUDE:
             trial = mode.with_sliding(i)
             projected = loop.project_on_surface(t, s, trial)
             if loop.sliding_margins(t, projected, trial)[i] >= 0.0:
-                self.slidings += 1
                 self.s, self.mode = projected, trial
                 return
         self.mode = mode.with_sign(i, -mode.signs[i])

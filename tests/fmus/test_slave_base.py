@@ -413,9 +413,18 @@ def test_instances_are_independent(demo_fmu, tmp_path):
 
 
 def test_repeated_instantiation_in_one_process(demo_fmu, tmp_path):
+    """Each new instance, after the previous one was freed, starts from the start values and steps
+    like the first: x(h) = gain u (1 - exp(-h / tau)) with gain 1, tau 0.5 s, and one step counted."""
+    h = 0.1
     for k in range(4):
         fmu = FmpyInstance(demo_fmu, tmp_path, f"again{k}")
         fmu.initialize()
+        x, u, steps = fmu.vr("x[1]"), fmu.vr("u[1]"), fmu.vr("steps")
+        assert fmu.slave.getReal([x, u]) == [0.0, 0.0] and fmu.slave.getInteger([steps]) == [0]
+        fmu.slave.setReal([u], [k + 1.0])       # a different input each time: nothing carries over
+        fmu.slave.doStep(0.0, h)
+        assert fmu.slave.getReal([x])[0] == pytest.approx((k + 1.0) * -math.expm1(-h / 0.5), rel=1e-12)
+        assert fmu.slave.getInteger([steps]) == [1]
         fmu.close()
 
 

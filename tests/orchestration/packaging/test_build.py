@@ -1,4 +1,5 @@
 """orchestration.build: archive layout, reproducibility, staleness, and the project's FMUs."""
+import math
 import re
 import shutil
 import sys
@@ -103,13 +104,23 @@ def test_every_registered_fmu_is_built_and_valid(fmu_dir):
 
 
 def test_project_fmus_share_one_process(fmu_dir, tmp_path):
-    """Each FMU carries its own package copy, so all of them run side by side in one Python process."""
-    instances = [FmpyInstance(fmu, tmp_path, instance_name=model) for model, fmu in fmu_dir.items()]
-    for fmu in instances:
-        fmu.initialize(float(fmu.model_description.defaultExperiment.startTime or 0.0))
-        fmu.slave.doStep(float(fmu.model_description.defaultExperiment.startTime or 0.0),
-                         float(fmu.model_description.defaultExperiment.stepSize))
-    for fmu in instances:
+    """Each FMU carries its own package copy, so all of them run side by side in one Python process:
+    every instance steps with finite outputs, running the code of its own FMU's package (once loaded,
+    a package stays in the process, so an earlier extraction of the same FMU may be the one found)."""
+    instances = {model: FmpyInstance(fmu, tmp_path, instance_name=model) for model, fmu in fmu_dir.items()}
+    for model, fmu in instances.items():
+        experiment = fmu.model_description.defaultExperiment
+        start = float(experiment.startTime or 0.0)
+        fmu.initialize(start)
+        fmu.slave.doStep(start, float(experiment.stepSize))     # fmpy raises for a status above fmi2Warning
+        outputs = [v.valueReference for v in fmu.model_description.modelVariables
+                   if v.causality == "output" and v.type == "Real"]
+        assert outputs and all(math.isfinite(y) for y in fmu.slave.getReal(outputs)), model
+    for model in instances:     # the FMUs' code runs in this process, each from its FMU's resources
+        package = Path(sys.modules[build.package_name(model)].__file__).parent
+        assert package.parent.name == "resources" and package.name == build.package_name(model), model
+    assert set(instances) == {model for model, _ in FMU_REGISTRY}                # all four side by side
+    for fmu in instances.values():
         fmu.close()
 
 

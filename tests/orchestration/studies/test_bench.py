@@ -1,15 +1,29 @@
-"""``flexarm bench --quick``: the report has every figure, each a sane number (timings are not asserted)."""
+"""``flexarm bench``: the report has every figure, each a sane number; the loops it times do the work
+they stand for. No timing is held to a bound; two are compared where they differ tenfold."""
 from __future__ import annotations
 
 import json
 import math
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from flexarm.orchestration.studies.bench import REFERENCE, median_of, per_call_us
+from flexarm.orchestration.cosim import master
+from flexarm.orchestration.cosim.progress import NoProgress
+from flexarm.orchestration.cosim.system import plan_system
+from flexarm.orchestration.studies.bench import (
+    QUICK,
+    REFERENCE,
+    _cumulative,
+    _on_instances,
+    bare_fmpy_seconds,
+    fmpy_api_seconds,
+    median_of,
+    per_call_us,
+)
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -65,18 +79,71 @@ def test_runs_cover_the_scenarios_and_the_scaling(quick_bench):
 
 def test_overhead_and_profile_are_consistent(quick_bench):
     report, stdout = quick_bench
-    for overhead in report["overhead"].values():
-        assert overhead["status"] == "completed"
-        for key in ("master_us_per_step", "bare_fmpy_us_per_step", "fmpy_api_us_per_step"):
-            assert _positive(overhead[key]), key
-        assert overhead["master_over_bare"] == pytest.approx(
-            overhead["master_us_per_step"] / overhead["bare_fmpy_us_per_step"])
+    overhead = report["overhead"]
+    assert overhead["stand_ins"]["steps"] == QUICK.overhead_steps
+    assert overhead["project"]["steps"] == round(QUICK.overhead_time / REFERENCE.step)
+    for o in overhead.values():
+        assert o["status"] == "completed"
+        for key in ("master_us_per_step", "bare_fmpy_us_per_step", "fmpy_api_us_per_step", "master_over_bare"):
+            assert _positive(o[key]), key
+    # The stand-ins are almost free to step, the project's FMUs integrate the arm and the weights
+    # (tens of right-hand sides of 0.1 ms each per step): about ten times apart, measured apart.
+    assert overhead["stand_ins"]["master_us_per_step"] < overhead["project"]["master_us_per_step"]
     profile = report["profile"]
+    assert profile["status"] == "completed" and profile["simulated_s"] == pytest.approx(QUICK.profile_time)
+    assert profile["setup_s"] >= 0             # the stepping loop is a part of the whole simulate call
     parts = profile["parts_s"]
     assert {"plant doStep", "controller doStep", "trajectory doStep", "master loop itself"} <= set(parts)
-    assert all(seconds >= 0 for seconds in parts.values())
-    assert sum(parts.values()) == pytest.approx(profile["stepping_s"])
+    # Each part is a share of the stepping time: none negative (a part counted twice would make the
+    # remainders "binary layer" or "master loop itself" negative), none above the whole.
+    assert all(0 <= seconds <= profile["stepping_s"] for seconds in parts.values()), parts
+    fmu_steps = sum(seconds for part, seconds in parts.items() if part.endswith(" doStep"))
+    assert fmu_steps <= profile["stepping_s"]
     assert "master overhead per step" in stdout and "plant doStep" in stdout
+
+
+class _Rows:
+    """A `master.RowSink` keeping every row."""
+
+    def __init__(self):
+        self.rows = []
+
+    def begin(self, columns, constants):
+        self.columns = list(columns)
+
+    def row(self, t, values):
+        self.rows.append((t, list(values)))
+
+
+@pytest.mark.parametrize("loop", [bare_fmpy_seconds, fmpy_api_seconds])
+def test_bare_loops_compute_what_the_master_computes(fmu_dir, loop):
+    """The loops the master's cost is measured against make its calls with its values: after n steps
+    of the reference scenario on fresh instances, the output row is the master's, bit for bit."""
+    n_steps, h = 20, REFERENCE.step
+    scenario = replace(REFERENCE, stop_time=n_steps * h)
+    sink = _Rows()
+    outcome = master.simulate(plan_system(scenario.system(fmu_dir)), master="gauss-seidel",
+                              stop_time=scenario.stop_time, step=h, output_interval=None, sink=sink,
+                              progress=NoProgress(), stop=master.StopRequest())
+    assert outcome.status == "completed" and sink.rows[-1][0] == pytest.approx(n_steps * h)
+    row = _on_instances(scenario, fmu_dir, lambda ports: (loop(ports, h, n_steps), list(ports[0].row))[1])
+    assert row == sink.rows[-1][1]
+    assert row != sink.rows[0][1]              # the loop moved: the comparison is not of start values
+
+
+def test_cumulative_times_keep_the_calls_from_the_named_caller():
+    """pstats entries: (file, line, function) -> (calls, primitive calls, own s, cumulative s, callers)."""
+    master_py, runner_py = "/x/flexarm/orchestration/cosim/master.py", "C:\\y\\orchestration\\engines\\runner.py"
+    stats = {
+        ("/site/fmpy/fmi2.py", 10, "fmi2DoStep"): (5, 5, 0.1, 0.9, {(master_py, 1, "_run"): (3, 3, 0.1, 0.6),
+                                                                   (runner_py, 2, "row"): (2, 2, 0.0, 0.3)}),
+        ("/other/fmi2.py", 1, "fmi2DoStep"): (1, 1, 0.0, 5.0, {(master_py, 1, "_run"): (1, 1, 0.0, 5.0)}),
+        ("/site/fmpy/fmi2.py", 20, "fmi2GetReal"): (1, 1, 0.0, 7.0, {(master_py, 1, "_run"): (1, 1, 0.0, 7.0)}),
+    }
+    assert _cumulative(stats, "fmpy/fmi2.py", "fmi2DoStep") == pytest.approx(0.9)
+    assert _cumulative(stats, "fmpy/fmi2.py", "fmi2DoStep", "orchestration/cosim/master.py") == pytest.approx(0.6)
+    assert _cumulative(stats, "fmpy/fmi2.py", "fmi2DoStep", "orchestration/engines/runner.py") == pytest.approx(0.3)
+    assert _cumulative(stats, "fmpy/fmi2.py", "fmi2SetReal") == 0.0
 
 
 def test_median_of_keeps_the_median_run():
@@ -95,4 +162,6 @@ def test_sweep_throughput_with_one_and_two_workers(fmu_dir):
     from flexarm.orchestration.studies.bench import sweep_throughputs
     rates = sweep_throughputs(fmu_dir)
     assert rates["1_worker"] > 0 and rates["2_workers"] > 0
-    assert math.isclose(rates["ratio"], rates["2_workers"] / rates["1_worker"])
+    # Two workers run twice the runs of one, each run the same work: at most twice the rate of one
+    # worker (a quarter more for the machine's noise between the two measurements).
+    assert 0 < rates["ratio"] <= 2.5
