@@ -8,9 +8,21 @@ values) into ``FILE.ssp``: a zip archive with ``SystemStructure.ssd`` and the th
   orchestrator records for the scenario (type and unit of the FMU variable);
 * the scenario's Connections;
 * the scenario's start values as an inline ParameterSet in each Component's ParameterBindings;
-* the units of the connectors, the DefaultExperiment (start and stop time) and an annotation
-  ``org.flexarm-cosim.scenario`` with the case, controller, alpha, master algorithm, step and
-  output interval, which SSP 1.0 has no element for.
+* the units of the connectors and start values;
+* OpenModelica's vendor annotation ``org.openmodelica`` on the System: OMSimulator takes the kind
+  of system (weakly coupled co-simulation) and its fixed-step master with the scenario's step from
+  it, and cannot create the system without it;
+* the DefaultExperiment (start and stop time), with our annotation ``org.flexarm-cosim.scenario``
+  (case, controller, alpha, master algorithm, step and output interval, which SSP 1.0 has no
+  element for) in its Annotations.
+
+Vendor annotations are SSP 1.0's place for what the standard does not cover; every other tool
+ignores them. What OMSimulator (3.0) accepts, from its SSD import: directly under the root only
+System, Enumerations, Units and DefaultExperiment (packages written before held the scenario
+annotation there, which makes it refuse the whole file; `read_ssp_system` still reads them); in an
+Annotations element only the first Annotation (so ``org.openmodelica`` comes first); element names
+by their literal prefixes (``ssd:``, ``ssc:``, ``oms:``); and model names that are identifiers
+(``[a-zA-Z][a-zA-Z0-9_]*``), so the SSD's name is the scenario's name with ``.`` as ``_``.
 
 `read_ssp_system` reads such a package (or any SSP 1.0 package of FMI 2.0 co-simulation components
 in one flat system) back into the orchestrator's `system.SystemSpec`, so that the orchestrator can
@@ -41,20 +53,20 @@ calls it the way it needs to be called. Its limits:
   which component's step failed nor when, treats fmi2Discard like an error, and leaves the FMUs
   instantiated and extracted when a call fails: `simulate_with_fmpy` records the messages, the step
   in progress and the first non-finite output in an `FmpyRunLog` if given one, and frees the FMUs of a
-  failed run (the package's own extraction directory stays; fmpy keeps it in a local variable).
+  failed run and removes what fmpy extracted.
 """
 from __future__ import annotations
 
 import math
 import shutil
+import types
 import zipfile
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, Iterator, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 from xml.etree.ElementTree import Element, SubElement, fromstring, register_namespace, tostring
 
-from fmpy import fmi2
+from fmpy.fmi2 import FMU2Slave
 from fmpy.model_description import ModelVariable
 from fmpy.ssp import simulation as fmpy_ssp
 from fmpy.ssp.ssd import Component, Parameter, ParameterSet, read_ssd
@@ -71,6 +83,7 @@ NS = {
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "fx": "urn:flexarm-cosim:ssp:1",
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
 }
 for _prefix, _uri in NS.items():
     register_namespace(_prefix, _uri)
@@ -78,6 +91,11 @@ for _prefix, _uri in NS.items():
 SSD_NAME = "SystemStructure.ssd"
 FMU_TYPE = "application/x-fmu-sharedlibrary"
 SCENARIO_ANNOTATION = "org.flexarm-cosim.scenario"
+OPENMODELICA_ANNOTATION = "org.openmodelica"
+#: OMSimulator's fixed-step master, and the tolerances its own exports give it (its defaults; that
+#: master does not use them)
+OMS_MASTER = "oms-ma"
+OMS_TOLERANCES = {"absoluteTolerance": "0.0001", "relativeTolerance": "0.0001"}
 SYSTEM_NAME = "ClosedLoop"
 
 
@@ -103,8 +121,8 @@ def write_ssp(scenario: Scenario, fmus: Dict[str, Path], out: Path) -> Path:
     as the SSP 1.0 package `out`; returns `out`."""
     plan = plan_system(scenario.system(fmus))
     root = Element(_q("ssd", "SystemStructureDescription"), dict(
-        version="1.0", name=scenario.name, description=f"{scenario.name}: the closed loop of Fig. 1 of Tang, "
-        "Sun, Sun, Hu (IJCAS 2006), NN tip control of a two-link flexible arm",
+        version="1.0", name=scenario.name.replace(".", "_"), description=f"{scenario.name}: the closed loop of "
+        "Fig. 1 of Tang, Sun, Sun, Hu (IJCAS 2006), NN tip control of a two-link flexible arm",
         author=AUTHOR, license=LICENSE, fileversion=PACKAGE_VERSION,
         generationTool=f"flexarm-cosim {PACKAGE_VERSION}"))
     system = SubElement(root, _q("ssd", "System"), dict(name=SYSTEM_NAME))
@@ -116,15 +134,18 @@ def write_ssp(scenario: Scenario, fmus: Dict[str, Path], out: Path) -> Path:
         SubElement(connections, _q("ssd", "Connection"), dict(
             startElement=connection.source.instance, startConnector=connection.source.name,
             endElement=connection.target.instance, endConnector=connection.target.name))
+    information = SubElement(_annotation_xml(system, OPENMODELICA_ANNOTATION, _q("oms", "Annotations")),
+                             _q("oms", "SimulationInformation"))
+    SubElement(information, _q("oms", "FixedStepMaster"),
+               {"description": OMS_MASTER, "stepSize": repr(scenario.step), **OMS_TOLERANCES})
     root.append(_units_xml(plan))
-    SubElement(root, _q("ssd", "DefaultExperiment"), dict(startTime="0.0", stopTime=repr(scenario.stop_time)))
-    annotation = SubElement(SubElement(root, _q("ssd", "Annotations")), _q("ssc", "Annotation"),
-                            dict(type=SCENARIO_ANNOTATION))
+    experiment = SubElement(root, _q("ssd", "DefaultExperiment"), dict(
+        startTime=repr(plan.start_time), stopTime=repr(scenario.stop_time)))
     settings = dict(case=str(scenario.case), controller=scenario.controller, alpha=repr(scenario.alpha),
                     master=scenario.master, stepSize=repr(scenario.step))
     if scenario.effective_output_interval() is not None:
         settings["outputInterval"] = repr(scenario.effective_output_interval())
-    SubElement(annotation, _q("fx", "Scenario"), settings)
+    _annotation_xml(experiment, SCENARIO_ANNOTATION, _q("fx", "Scenario"), settings)
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -137,6 +158,12 @@ def write_ssp(scenario: Scenario, fmus: Dict[str, Path], out: Path) -> Path:
             write_zip_entry(archive, name, entries[name])
     partial.replace(out)
     return out
+
+
+def _annotation_xml(parent: Element, kind: str, tag: str, attributes: Optional[Dict[str, str]] = None) -> Element:
+    """The element `tag` of a new ``ssd:Annotations/ssc:Annotation`` of type `kind` in `parent`."""
+    annotation = SubElement(SubElement(parent, _q("ssd", "Annotations")), _q("ssc", "Annotation"), dict(type=kind))
+    return SubElement(annotation, tag, attributes or {})
 
 
 def _source(fmu: Path) -> str:
@@ -154,7 +181,8 @@ def _component_xml(parent: Element, unit, scenario: Scenario) -> None:
     if unit.values:
         bindings = SubElement(component, _q("ssd", "ParameterBindings"))
         values = SubElement(SubElement(bindings, _q("ssd", "ParameterBinding")), _q("ssd", "ParameterValues"))
-        parameter_set = SubElement(values, _q("ssv", "ParameterSet"), dict(version="1.0", name=f"{scenario.name}.{unit.name}"))
+        parameter_set = SubElement(values, _q("ssv", "ParameterSet"),
+                                   dict(version="1.0", name=f"{scenario.name}.{unit.name}"))
         parameters = SubElement(parameter_set, _q("ssv", "Parameters"))
         for variable, value in unit.values:
             parameter = SubElement(parameters, _q("ssv", "Parameter"), dict(name=variable.name))
@@ -175,8 +203,10 @@ def _typed_value(variable: ModelVariable, value) -> Dict[str, str]:
 
 
 def _units_xml(plan: SystemPlan) -> Element:
-    """ssd:Units: every unit of a connector, with its SI base-unit exponents."""
-    names = sorted({v.unit for u in plan.units for v in [*(i for i, _ in u.inputs), *u.outputs] if v.unit})
+    """ssd:Units: every unit of a connector or start value, with its SI base-unit exponents (SSP 1.0:
+    a ``unit`` attribute names a unit of the enclosing file's Units)."""
+    variables = [v for u in plan.units for v in [*(i for i, _ in u.inputs), *u.outputs, *(p for p, _ in u.values)]]
+    names = sorted({v.unit for v in variables if v.unit})
     units = Element(_q("ssd", "Units"))
     for name in names:
         unit = SubElement(units, _q("ssc", "Unit"), dict(name=name))
@@ -235,17 +265,28 @@ def fmpy_parameter_set(ssp: Path) -> ParameterSet:
         for c in components for p in _parameters(c)])
 
 
-def _stored_settings(ssp: Path) -> Tuple[Optional[float], Dict[str, str]]:
-    """The DefaultExperiment's stop time (or None) and the attributes of the scenario annotation."""
+@dataclass
+class _StoredSettings:
+    start_time: float
+    stop_time: Optional[float]
+    scenario: Dict[str, str]      # the attributes of the scenario annotation
+
+
+def _stored_settings(ssp: Path) -> _StoredSettings:
+    """The DefaultExperiment's start and stop time (0 and None when absent) and the scenario
+    annotation: in the DefaultExperiment's Annotations, or directly under the root in packages
+    written before it moved (see the module docstring)."""
     with zipfile.ZipFile(ssp) as archive:
         root = fromstring(archive.read(SSD_NAME))
     experiment = root.find(_q("ssd", "DefaultExperiment"))
-    stop = None if experiment is None or experiment.get("stopTime") is None else float(experiment.get("stopTime"))
-    for annotation in root.iterfind(f"{_q('ssd', 'Annotations')}/{_q('ssc', 'Annotation')}"):
-        node = annotation.find(_q("fx", "Scenario"))
-        if annotation.get("type") == SCENARIO_ANNOTATION and node is not None:
-            return stop, dict(node.attrib)
-    return stop, {}
+    times = experiment.attrib if experiment is not None else {}
+    stop = float(times["stopTime"]) if "stopTime" in times else None
+    places = (f"{_q('ssd', 'DefaultExperiment')}/{_q('ssd', 'Annotations')}", _q("ssd", "Annotations"))
+    found = (annotation.find(_q("fx", "Scenario")) for place in places
+             for annotation in root.iterfind(f"{place}/{_q('ssc', 'Annotation')}")
+             if annotation.get("type") == SCENARIO_ANNOTATION)
+    scenario = next((dict(node.attrib) for node in found if node is not None), {})
+    return _StoredSettings(float(times.get("startTime", 0.0)), stop, scenario)
 
 
 def read_ssp_system(ssp: Path, unzip_dir: Path) -> SspSystem:
@@ -270,12 +311,13 @@ def read_ssp_system(ssp: Path, unzip_dir: Path) -> SspSystem:
         instances[component.name] = path
     spec = SystemSpec(
         instances=instances,
-        connections=[Connection(VariableRef(c.startElement, c.startConnector), VariableRef(c.endElement, c.endConnector))
-                     for c in ssd.system.connections],
+        connections=[Connection(VariableRef(c.startElement, c.startConnector),
+                                VariableRef(c.endElement, c.endConnector)) for c in ssd.system.connections],
         values={VariableRef(c.name, p.name): p.value for c in components for p in _parameters(c)},
         record=[VariableRef(c.name, k.name) for c in components for k in c.connectors if k.kind == "output"])
-    stop, settings = _stored_settings(ssp)
-    return SspSystem(spec=spec, stop_time=stop,
+    stored = _stored_settings(ssp)
+    spec.start_time, settings = stored.start_time, stored.scenario
+    return SspSystem(spec=spec, stop_time=stored.stop_time,
                      step=float(settings["stepSize"]) if "stepSize" in settings else None,
                      master=settings.get("master"),
                      output_interval=float(settings["outputInterval"]) if "outputInterval" in settings else None,
@@ -313,33 +355,26 @@ class FmpyRunLog:
                                     and isinstance(c.value, float) and not math.isfinite(c.value)), None)
 
 
-@contextmanager
-def _observed_fmpy_run(run_log: Optional[FmpyRunLog]) -> Iterator[List[object]]:
-    """Wrap fmpy.ssp.simulation's instantiate_fmu and do_step for one run (see the module docstring):
-    yields the list of the components instantiated; with a `run_log`, the FMUs log into it instead of
-    through fmpy's default callbacks, and every step is recorded there."""
-    instantiated: List[object] = []
-    instantiate, step, callbacks = fmpy_ssp.instantiate_fmu, fmpy_ssp.do_step, fmi2.defaultCallbacks
-    routed = InstanceCallbacks(run_log.record) if run_log is not None else None
+def _call_local(function, **names):
+    """A copy of fmpy's `function` (its own code) that finds `names` instead of its module's globals of
+    those names: the hooks of one call, while fmpy's module stays untouched for every other caller in
+    the process, other threads included."""
+    return types.FunctionType(function.__code__, {**function.__globals__, **names}, function.__name__,
+                              function.__defaults__, function.__closure__)
 
-    def observed_instantiate(component, *args, **kwargs):
-        instantiate(component, *args, **kwargs)
-        instantiated.append(component)
 
-    def observed_step(component, time, step_size):
-        if run_log is not None:
-            run_log.step_began(component, time)
-        step(component, time, step_size)
-        if run_log is not None:
-            run_log.step_ended(component, time + step_size)
+def _slave_logging_to(run_log: FmpyRunLog) -> type:
+    """fmpy's FMU2Slave whose instances log into `run_log` instead of through fmpy's default callbacks."""
+    callbacks = InstanceCallbacks(run_log.record)
 
-    fmpy_ssp.instantiate_fmu, fmpy_ssp.do_step = observed_instantiate, observed_step
-    if routed is not None:
-        fmi2.defaultCallbacks = routed.functions      # FMU2Slave.instantiate reads it at every call
-    try:
-        yield instantiated
-    finally:
-        fmpy_ssp.instantiate_fmu, fmpy_ssp.do_step, fmi2.defaultCallbacks = instantiate, step, callbacks
+    class FMU2SlaveLoggingToRunLog(FMU2Slave):    # fmpy loads the FMI functions by the class name's prefix
+        routed = callbacks                          # alive as long as the class and its instances
+
+        def instantiate(self, visible=False, callbacks=None, loggingOn=False):
+            super().instantiate(visible=visible, callbacks=self.routed.functions if callbacks is None else callbacks,
+                                loggingOn=loggingOn)
+
+    return FMU2SlaveLoggingToRunLog
 
 
 def simulate_with_fmpy(ssp: Path, stop_time: Optional[float] = None, step: Optional[float] = None,
@@ -347,18 +382,56 @@ def simulate_with_fmpy(ssp: Path, stop_time: Optional[float] = None, step: Optio
     """``fmpy.ssp.simulation.simulate_ssp`` with the SSD's start values, stop time and step (from the
     DefaultExperiment and the scenario annotation unless given); returns its structured array, rows
     labelled with the time before each step (see the module docstring). With a `run_log`, the FMUs'
-    messages and the steps go there. A failed call raises fmpy's exception, after the FMUs are freed."""
-    stored_stop, settings = _stored_settings(Path(ssp))
-    stop = stop_time if stop_time is not None else stored_stop
-    step = step if step is not None else float(settings["stepSize"]) if "stepSize" in settings else None
+    messages and the steps go there. A failed call raises fmpy's exception, after the FMUs are freed
+    and the extracted files removed.
+
+    fmpy's own code runs, with hooks local to this call (`_call_local`): its instantiate_fmu, do_step
+    and free_fmu wrapped, its FMU2Slave logging into `run_log`, and the extraction of the package
+    recorded.
+    """
+    stored = _stored_settings(Path(ssp))
+    stop = stop_time if stop_time is not None else stored.stop_time
+    step = step if step is not None else float(stored.scenario["stepSize"]) if "stepSize" in stored.scenario else None
     if stop is None or step is None or not (math.isfinite(stop) and math.isfinite(step) and step > 0):
         raise ConfigurationError(f"{ssp}: give the stop time and the step, the package does not hold them")
-    with _observed_fmpy_run(run_log) as instantiated:
-        try:
-            return fmpy_ssp.simulate_ssp(str(ssp), start_time=0.0, stop_time=stop, step_size=step,
-                                         parameter_set=fmpy_parameter_set(Path(ssp)))
-        except Exception:
-            for component in instantiated:      # fmi2FreeInstance only: fmi2Terminate is not allowed after an error
-                component.fmu.freeInstance()
-                shutil.rmtree(component.unzipdir, ignore_errors=True)
-            raise
+    components: List[Any] = []         # instantiated (or being instantiated) and not yet freed
+    extracted: List[Optional[str]] = []
+    logging = {} if run_log is None else {"FMU2Slave": _slave_logging_to(run_log)}
+    instantiate = _call_local(fmpy_ssp.instantiate_fmu, **logging)
+
+    def observed_extract(*args, **kwargs):
+        extracted.append(fmpy_ssp.extract(*args, **kwargs))
+        return extracted[-1]
+
+    def observed_instantiate(component, *args, **kwargs):
+        components.append(component)
+        instantiate(component, *args, **kwargs)
+
+    def observed_free(component):
+        fmpy_ssp.free_fmu(component)
+        components.remove(component)      # freed: not again after a later failure
+
+    def observed_step(component, time, step_size):
+        if run_log is not None:
+            run_log.step_began(component, time)
+        fmpy_ssp.do_step(component, time, step_size)
+        if run_log is not None:
+            run_log.step_ended(component, time + step_size)
+
+    simulate = _call_local(fmpy_ssp.simulate_ssp, extract=observed_extract, instantiate_fmu=observed_instantiate,
+                           do_step=observed_step, free_fmu=observed_free)
+    try:
+        return simulate(str(ssp), start_time=stored.start_time, stop_time=stop, step_size=step,
+                        parameter_set=fmpy_parameter_set(Path(ssp)))
+    except Exception:
+        for component in components:      # fmi2FreeInstance only: fmi2Terminate is not allowed after an error
+            fmu = getattr(component, "fmu", None)
+            if fmu is not None:
+                if getattr(fmu, "component", None) is not None:
+                    fmu.freeInstance()
+                else:                     # fmi2Instantiate failed: only the library is loaded
+                    fmu.freeLibrary()
+            extracted.append(getattr(component, "unzipdir", None))
+        for directory in filter(None, extracted):
+            shutil.rmtree(directory, ignore_errors=True)
+        raise
