@@ -1,4 +1,5 @@
 """The installed distribution: one import namespace (flexarm), holding every source file of the project."""
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -12,8 +13,12 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out),
-                    str(REPO)], check=True, capture_output=True)
+    source = tmp_path_factory.mktemp("source")           # a clean copy: no build/ left over from earlier builds
+    for name in ("pyproject.toml", "README.md", "fmus", "orchestration"):
+        copy = shutil.copytree if (REPO / name).is_dir() else shutil.copy2
+        copy(REPO / name, source / name, **({"ignore": shutil.ignore_patterns("__pycache__")} if copy is shutil.copytree else {}))
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(source)],
+                   check=True, capture_output=True)
     (found,) = out.glob("flexarm_cosim-*.whl")
     return found
 
