@@ -20,7 +20,7 @@ def status_of(call, *args) -> int:
 
 def run_sequence(fmu: Path, work_dir: Path, start: float, step: float, n_steps: int, runs: int,
                  inputs: Sequence[Tuple[int, float]], outputs: Sequence[int]) -> List[List[float]]:
-    """The call sequence of orchestration/fmi_host.c, through fmpy: rows of [run, time, outputs...]."""
+    """The call sequence of orchestration/interop/fmi_host.c, through fmpy: rows of [run, time, outputs...]."""
     fmu_instance = FmpyInstance(fmu, work_dir, instance_name="host")
     slave, rows = fmu_instance.slave, []
     for run in range(runs):

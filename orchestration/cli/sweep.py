@@ -65,7 +65,7 @@ def command(args) -> int:
 
 
 def _write_plots(out_dir: Path) -> None:
-    """The figures and summary of `sweep_plot` (imported here: matplotlib is needed only to plot)."""
-    from flexarm.orchestration.studies.sweep_plot import plot_sweep
+    """The figures and summary of `sweep.plot` (imported here: matplotlib is needed only to plot)."""
+    from flexarm.orchestration.studies.sweep.plot import plot_sweep
     for path in plot_sweep(out_dir):
         print(f"wrote {path}")

@@ -1,4 +1,4 @@
-"""The FMUs in a C host without Python (orchestration/fmi_host.c), compared with fmpy running the same calls.
+"""The FMUs in a C host without Python (orchestration/interop/fmi_host.c), compared with fmpy running the same calls.
 
 The host process gets no LD_PRELOAD and no Python environment variables: the FMU's loader must find
 Python by itself.
@@ -12,15 +12,8 @@ import pytest
 from fmpy import read_model_description
 from fmpy_host import run_sequence
 
-from flexarm.orchestration.interop.c_host import compile_c_host
-from flexarm.orchestration.interop.check import (
-    host_rows,
-    nudged_start,
-    python_free_environment,
-    real_inputs,
-    real_outputs,
-    run_c_host,
-)
+from flexarm.orchestration.interop.c_host import compile_c_host, host_rows, python_free_environment, run_c_host
+from flexarm.orchestration.interop.check.harness import nudged_start, real_inputs, real_outputs
 
 N_STEPS, RUNS = 5, 2
 

@@ -8,6 +8,8 @@ import pytest
 
 from flexarm.orchestration.engines.runner import run_scenario
 from flexarm.orchestration.studies import sweep
+from flexarm.orchestration.studies.sweep.table import table_row
+from flexarm.orchestration.studies.sweep.worker import fmu_manifest, manifest_digest
 
 ROOT = Path(__file__).resolve().parents[3]
 STUDIES = ("stability_map", "payload", "learning_rates")
@@ -44,14 +46,14 @@ def _close(recorded: str, computed: str) -> bool:
 def test_shortest_documented_runs_are_reproduced(name, fmu_dir, tmp_path):
     spec, rows = documented(name)
     runs = sweep.expand(spec)
-    digest = sweep.manifest_digest(sweep.fmu_manifest(fmu_dir))
+    digest = manifest_digest(fmu_manifest(fmu_dir))
     chosen = []
     for engine in ("cosim", "monolithic"):
         of_engine = [run for run in runs if run.scenario.engine == engine]
         chosen += sorted(of_engine, key=lambda run: float(rows[run.run_id]["wall_time_s"]))[:RERUNS_PER_ENGINE]
     for run in chosen:
         recorded = rows[run.run_id]
-        computed = sweep.table_row(run, run_scenario(run.scenario, tmp_path / run.run_id, fmus=fmu_dir), digest)
+        computed = table_row(run, run_scenario(run.scenario, tmp_path / run.run_id, fmus=fmu_dir), digest)
         assert computed["status"] == recorded["status"], run.run_id
         for column, value in recorded.items():
             if column not in NOT_COMPARED:

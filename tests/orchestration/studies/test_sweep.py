@@ -13,6 +13,9 @@ from flexarm.orchestration.cli import exit_codes
 from flexarm.orchestration.cosim.system import plan_system
 from flexarm.orchestration.errors import ConfigurationError
 from flexarm.orchestration.studies import sweep
+from flexarm.orchestration.studies.sweep.progress import SweepProgress
+from flexarm.orchestration.studies.sweep.table import table_row
+from flexarm.orchestration.studies.sweep.worker import RunTask, execute_run, fmu_manifest, manifest_digest
 
 EXAMPLES = Path(__file__).resolve().parents[3] / "examples" / "sweeps"
 
@@ -121,7 +124,7 @@ def test_example_specs_name_variables_and_values_the_fmus_accept(name, runs, fmu
 
 def test_progress_counts_done_failed_and_remaining():
     out = io.StringIO()
-    progress = sweep.SweepProgress(3, stream=out)
+    progress = SweepProgress(3, stream=out)
     progress.update(failed=False)
     progress.update(failed=True)
     assert "2/3 done, 1 failed, 1 remaining" in out.getvalue().split("\r")[-1]
@@ -129,7 +132,7 @@ def test_progress_counts_done_failed_and_remaining():
 
 def test_progress_into_a_log_writes_a_line_per_finished_run():
     out = io.StringIO()
-    progress = sweep.SweepProgress(2, stream=out, terminal=False)
+    progress = SweepProgress(2, stream=out, terminal=False)
     progress.draw()
     progress.update(failed=False)
     progress.update(failed=True)
@@ -168,7 +171,7 @@ def test_sweep_rows_equal_runs_made_one_by_one(compared_sweep, fmu_dir, tmp_path
     runs = sweep.expand(sweep.parse_spec(COMPARED_SPEC))
     assert report.total == 5 and report.executed == 5 and report.skipped == 0
     assert set(rows) == {r.run_id for r in sweep.expand(spec)}
-    digest = sweep.manifest_digest(sweep.fmu_manifest(fmu_dir))
+    digest = manifest_digest(fmu_manifest(fmu_dir))
     fmus_dir = next(iter(fmu_dir.values())).parent
     for run in runs:
         out = tmp_path / run.run_id
@@ -176,7 +179,7 @@ def test_sweep_rows_equal_runs_made_one_by_one(compared_sweep, fmu_dir, tmp_path
                 "--set", f"plant.m_p={run.point['plant.m_p']}", "--fmus", str(fmus_dir), "--quiet", "--out", str(out)]
         assert cli.main(argv) == exit_codes.EXIT_OK
         metrics = json.loads((out / "metrics.json").read_text())
-        expected = sweep.table_row(run, metrics, digest)
+        expected = table_row(run, metrics, digest)
         assert set(expected) <= set(header), "a metric of flexarm run has no column"
         assert expected["status"] in ("completed", "diverged")
         for column in header:
@@ -234,13 +237,13 @@ def test_keep_results_keeps_each_runs_files(client, fmu_dir, tmp_path):
 
 def test_a_worker_that_cannot_read_an_fmu_records_an_error(fmu_dir, tmp_path):
     copied = {model: shutil.copy(path, tmp_path / path.name) for model, path in fmu_dir.items()}
-    manifest = sweep.fmu_manifest(copied)
+    manifest = fmu_manifest(copied)
     (tmp_path / "FlexibleArm.fmu").write_bytes(b"other bytes")
     run = sweep.expand(sweep.parse_spec(spec_text("alpha = [1.0]")))[0]
-    outcome = sweep.execute_run(sweep.RunTask(run.run_id, run.scenario, manifest))
+    outcome = execute_run(RunTask(run.run_id, run.scenario, manifest))
     assert outcome["status"] == sweep.ERROR and "differs from the client's" in outcome["message"]
     (tmp_path / "FlexibleArm.fmu").unlink()
-    outcome = sweep.execute_run(sweep.RunTask(run.run_id, run.scenario, manifest))
+    outcome = execute_run(RunTask(run.run_id, run.scenario, manifest))
     assert outcome["status"] == sweep.ERROR and "shared by the client and every worker" in outcome["message"]
 
 
@@ -306,7 +309,7 @@ def test_stability_map_of_a_two_axis_grid(compared_sweep, tmp_path):
         writer = csv.DictWriter(f, header)
         writer.writeheader()
         writer.writerows(kept)
-    from flexarm.orchestration.studies.sweep_plot import MAP_PNG, plot_sweep
+    from flexarm.orchestration.studies.sweep.plot import MAP_PNG, plot_sweep
     written = plot_sweep(tmp_path)
     assert tmp_path / MAP_PNG in written and (tmp_path / MAP_PNG).read_bytes().startswith(b"\x89PNG")
     assert {p.name for p in written} >= {"metrics_vs_alpha.png", "metrics_vs_plant_m_p.png", "summary.md"}
@@ -319,7 +322,7 @@ def test_sweep_throughput_is_a_rate(fmu_dir):
 
 
 def test_plots_against_one_axis_draw_a_curve_per_value_of_the_others():
-    from flexarm.orchestration.studies.sweep_plot import MAX_SERIES, PlotAxis, _series
+    from flexarm.orchestration.studies.sweep.plot import MAX_SERIES, PlotAxis, _series
     payload = PlotAxis("plant.m_p", "plant.m_p", True, "plant.m_p")
     alpha = PlotAxis("alpha", "alpha", True, "alpha")
     rows = [{"alpha": str(a), "plant.m_p": str(m), "status": "completed"} for a in (0.5, 1.0) for m in (0.0, 0.05)]

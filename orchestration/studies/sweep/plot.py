@@ -1,6 +1,6 @@
 """Figures and a summary of a sweep: ``flexarm sweep --plot DIR``.
 
-Reads ``DIR/sweep.toml`` (the axes) and ``DIR/runs.csv`` (`sweep`) and writes:
+Reads ``DIR/sweep.toml`` (the axes) and ``DIR/runs.csv`` (`sweep.table`) and writes:
 
 * ``metrics_vs_<axis>.png`` for every numeric axis that varies: the tail tip error and the RMS
   tip error of each link against that axis, one curve per value of the categorical axes (e.g.
@@ -34,17 +34,10 @@ import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 from matplotlib.colors import LogNorm  # noqa: E402
 from matplotlib.ticker import NullLocator  # noqa: E402
 
-from flexarm.orchestration.cosim.system import ConfigurationError  # noqa: E402
 from flexarm.orchestration.engines.scenarios import LINKS  # noqa: E402
-from flexarm.orchestration.studies.sweep import (  # noqa: E402
-    RUN_OPTIONS,
-    RUNS_CSV,
-    SPEC_COPY,
-    SweepSpec,
-    load_spec,
-    read_table,
-    variable_column,
-)
+from flexarm.orchestration.errors import ConfigurationError  # noqa: E402
+from flexarm.orchestration.studies.sweep.spec import RUN_OPTIONS, SweepSpec, load_spec, variable_column  # noqa: E402
+from flexarm.orchestration.studies.sweep.table import RUNS_CSV, SPEC_COPY, read_table  # noqa: E402
 
 SUMMARY_MD = "summary.md"
 MAP_PNG = "stability_map.png"

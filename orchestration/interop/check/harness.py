@@ -1,0 +1,142 @@
+"""An FMU instantiated in this process (`FmpyInstance`) and the short runs the checks make of it.
+
+`run_steps` steps through given sizes with given inputs and requires finite outputs; the input
+helpers choose legal values that differ from the start values, so that a check sees the FMU react.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Dict, List, Sequence, Tuple
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+from fmpy.model_description import ModelDescription
+
+from flexarm.orchestration.cosim.fmu_log_callbacks import InstanceCallbacks
+from flexarm.orchestration.cosim.stopped_by_discard import Log, StoppedByDiscard, discard_stop
+from flexarm.orchestration.errors import CheckFailed
+
+#: An archive holding this file is an fmpy container FMU, which steps with a fixed internal step.
+CONTAINER_CONFIGURATION = "resources/container.json"
+
+
+class FmpyInstance:
+    """One instantiated co-simulation slave of an FMU, extracted into `work_dir`, recording its log.
+
+    As a context manager it is closed on exit: terminated and freed, or only freed when an exception
+    leaves the block (fmi2Terminate is not allowed after fmi2Error).
+    """
+
+    def __init__(self, fmu: Path, work_dir: Path, instance_name: str = "instance", logging_on: bool = True):
+        self.unzip_dir = Path(extract(str(fmu), unzipdir=str(Path(work_dir) / f"{Path(fmu).stem}_{instance_name}")))
+        self.model_description = read_model_description(str(self.unzip_dir))
+        self.messages: List[Tuple[int, str, str]] = []
+        self._callbacks = InstanceCallbacks(self._record)
+        self.slave = FMU2Slave(guid=self.model_description.guid, unzipDirectory=str(self.unzip_dir),
+                               modelIdentifier=self.model_description.coSimulation.modelIdentifier,
+                               instanceName=instance_name)
+        self.slave.instantiate(loggingOn=logging_on, callbacks=self._callbacks.functions)
+        self.is_container = (self.unzip_dir / CONTAINER_CONFIGURATION).is_file()
+
+    def __enter__(self) -> "FmpyInstance":
+        return self
+
+    def __exit__(self, kind, error, trace) -> None:
+        if kind is None:
+            self.close()
+        else:
+            self.slave.freeInstance()
+
+    def _record(self, env, instance_name, status, category, message):
+        self.messages.append((status, (category or b"").decode(), message.decode()))
+
+    def log_since(self, mark: int) -> Log:
+        """(status, message) of the messages logged since there were `mark`."""
+        return [(status, text) for status, _, text in self.messages[mark:]]
+
+    def do_step(self, t: float, h: float) -> None:
+        """fmi2DoStep from t; StoppedByDiscard if the FMU discarded the step and said why, StepFailed
+        for any other failed step."""
+        mark = len(self.messages)
+        try:
+            self.slave.doStep(t, h)
+        except FMICallException as error:
+            raise StoppedByDiscard(discard_stop(error.status, self.log_since(mark), t, self.is_container)) from None
+
+    def vr(self, name: str) -> int:
+        return next(v.valueReference for v in self.model_description.modelVariables if v.name == name)
+
+    def initialize(self, start_time: float = 0.0) -> None:
+        self.slave.setupExperiment(startTime=start_time)
+        self.slave.enterInitializationMode()
+        self.slave.exitInitializationMode()
+
+    def close(self) -> None:
+        self.slave.terminate()
+        self.slave.freeInstance()
+
+
+def real_inputs(md: ModelDescription):
+    return [v for v in md.modelVariables if v.causality == "input" and v.type == "Real"]
+
+
+def real_outputs(md: ModelDescription):
+    return [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+
+
+def nudged_start(variable, k: int) -> float:
+    """The start value plus 0.1 (k + 1) for the k-th input, unless that leaves [min, max]: small, legal
+    and different inputs."""
+    value = float(variable.start) + 0.1 * (k + 1)
+    inside = (variable.min is None or value >= float(variable.min)) and \
+        (variable.max is None or value <= float(variable.max))
+    return value if inside else float(variable.start)
+
+
+def default_experiment(md: ModelDescription) -> Tuple[float, float]:
+    """(start time, step size) of the FMU's DefaultExperiment; CheckFailed without a step size."""
+    experiment = md.defaultExperiment
+    if experiment is None or experiment.stepSize is None:
+        raise CheckFailed("no DefaultExperiment stepSize")
+    return float(experiment.startTime or 0.0), float(experiment.stepSize)
+
+
+def run_steps(fmu: FmpyInstance, t0: float, sizes: Sequence[float], inputs: Dict[int, float]) -> np.ndarray:
+    """Set `inputs` before each step, step through `sizes` from t0; the Real outputs after each step,
+    which must be finite (a step the FMU discards ends the run: `FmpyInstance.do_step`)."""
+    outputs = [v.valueReference for v in real_outputs(fmu.model_description)]
+    rows, t = [], t0
+    for size in sizes:
+        if inputs:
+            fmu.slave.setReal(list(inputs), list(inputs.values()))
+        fmu.do_step(t, size)
+        t += size
+        rows.append(fmu.slave.getReal(outputs) if outputs else [])
+        require_finite(np.array(rows[-1:], dtype=float), [t])
+    return np.array(rows, dtype=float)
+
+
+def require_finite(rows: np.ndarray, times: Sequence[float]) -> None:
+    """CheckFailed naming the first of `times` whose row of outputs is not finite."""
+    bad = ~np.all(np.isfinite(rows.reshape(len(times), -1)), axis=1)
+    if np.any(bad):
+        raise CheckFailed(f"non-finite outputs at t = {times[int(np.argmax(bad))]:g} s")
+
+
+def changed_value(variable, delta: float = 0.5) -> float:
+    """A legal value of `variable` other than its start value: start + delta or start - delta, or
+    between start and a bound when both leave [min, max]."""
+    start = float(variable.start)
+    low = -math.inf if variable.min is None else float(variable.min)
+    high = math.inf if variable.max is None else float(variable.max)
+    for value in (start + delta, start - delta):
+        if low <= value <= high:
+            return value
+    return 0.5 * (start + (high if high > start else low))
+
+
+def nudged_inputs(md: ModelDescription) -> Dict[int, float]:
+    return {v.valueReference: nudged_start(v, k) for k, v in enumerate(real_inputs(md))}

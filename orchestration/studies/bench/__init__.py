@@ -1,0 +1,38 @@
+"""``flexarm bench``: how fast the engines run the paper's loop, and where the time goes.
+
+One run measures, each timing the median of `Settings.repeats` repeats (fresh FMU instances):
+
+* runs: wall time per simulated second of the co-simulation and monolithic engines on a fixed set
+  of scenarios (`SCENARIOS`: one that runs its whole stop time, the reference, and one that
+  diverges early), at the project's default communication step. The set-up (loading and
+  initializing the FMUs or models) is timed apart; ``s_per_sim_s`` is the stepping time, from the
+  first result row to the last, divided by the simulated time reached;
+* scaling: the reference scenario at 1x, 2x and 4x its stop time, and at 2x, 1x and 0.5x its step;
+* overhead: the master's cost per communication step against the bare fmpy calls it must make
+  (per instance: fmi2SetReal of the connected inputs, fmi2DoStep, fmi2GetReal of the outputs,
+  through fmpy's bound functions on preallocated buffers, with the values routed), on the
+  stand-in FMUs (`packaging.stand_ins`, almost free to step, so the master's own cost shows)
+  and on the project's; also fmpy's high-level ``setReal`` / ``doStep`` / ``getReal`` loop;
+* right-hand sides, in microseconds per call: ``ArmModel.derivative``, ``ArmModel.mass_and_bias``
+  (the generated closed-form M(q) and C(q, qdot) qdot), each controller law's torque and weight
+  derivative (``torque_and_derivative``);
+* profile: cProfile of a short co-simulation of the reference scenario, split into the plant's,
+  the controller's and the trajectory's doStep, the fmpy/binary layer around them, get/set,
+  writing results, the loop itself and the set-up;
+* ``--reproduce``: wall time of ``flexarm reproduce`` in a fresh process;
+* ``--long``: the long runs of `long_runs` (minutes).
+
+A figure that cannot be measured in this installation (no monolithic engine, no ``reproduce``
+command) is null in the JSON and named under ``missing``. Nothing is asserted: the numbers are
+for comparing machines and versions.
+
+The code: `run` (the whole bench and its settings), `timing` (timed runs, medians, time per call),
+`overhead` (the master against bare fmpy calls), `profiling` (where a run's time goes) and `report`
+(the printed tables).
+"""
+from flexarm.orchestration.studies.bench.report import format_report
+from flexarm.orchestration.studies.bench.run import FULL, QUICK, REFERENCE, Settings, run_bench, sweep_throughputs
+from flexarm.orchestration.studies.bench.timing import median_of, per_call_us
+
+__all__ = ["FULL", "QUICK", "REFERENCE", "Settings", "format_report", "median_of", "per_call_us", "run_bench",
+           "sweep_throughputs"]

@@ -1,0 +1,66 @@
+"""Where the stepping time of a co-simulation goes: cProfile of one run, split into each FMU's
+doStep, the fmpy and binary layer around it, get/set, writing results and the master loop itself
+(`profile_step`)."""
+from __future__ import annotations
+
+import cProfile
+import pstats
+import re
+from pathlib import Path
+from typing import Dict, Optional
+
+from flexarm.orchestration.cosim.system import plan_system
+from flexarm.orchestration.engines.scenarios import Scenario
+from flexarm.orchestration.studies.bench.timing import time_run
+
+_FMU_PACKAGE = re.compile(r"flexarm_(?P<model>[A-Za-z0-9]+?)_\d+_\d+_\d+[/\\]")
+
+
+def _cumulative(stats, file_end: str, function: str, callers_in: Optional[str] = None) -> float:
+    """Cumulative seconds of `function` in files ending with `file_end`; with `callers_in`, only
+    the part called from files ending with that."""
+    total = 0.0
+    for (file, _, name), (_, _, _, cumulative, callers) in stats.items():
+        if name != function or not file.replace("\\", "/").endswith(file_end):
+            continue
+        if callers_in is None:
+            total += cumulative
+        else:
+            total += sum(c[3] for (caller_file, _, _), c in callers.items()
+                         if caller_file.replace("\\", "/").endswith(callers_in))
+    return total
+
+
+def profile_step(scenario: Scenario, fmus, work_dir: Path) -> Dict[str, object]:
+    """cProfile of one co-simulation run: the stepping time split into parts (seconds, share of the
+    stepping time); set-up and freeing of the instances apart."""
+    instance_of = {u.description.coSimulation.modelIdentifier: u.name
+                   for u in plan_system(scenario.system(fmus)).units}
+    profiler = cProfile.Profile()
+    profiler.enable()
+    try:
+        run = time_run(scenario, fmus, work_dir)
+    finally:
+        profiler.disable()
+    stats = pstats.Stats(profiler).stats
+    fmu_steps: Dict[str, float] = {}
+    for (file, _, name), (_, _, _, cumulative, _) in stats.items():
+        found = _FMU_PACKAGE.search(file)
+        if name == "do_step" and found and file.endswith("slave_base.py"):
+            instance = instance_of.get(found["model"], found["model"])
+            fmu_steps[instance] = fmu_steps.get(instance, 0.0) + cumulative
+    loop_file = "orchestration/cosim/master.py"
+    do_step = _cumulative(stats, "fmpy/fmi2.py", "fmi2DoStep", loop_file)
+    get_set = (_cumulative(stats, "fmpy/fmi2.py", "fmi2GetReal", loop_file)
+               + _cumulative(stats, "fmpy/fmi2.py", "fmi2SetReal", loop_file))
+    results = _cumulative(stats, "orchestration/engines/runner.py", "row")
+    loop = _cumulative(stats, loop_file, "_run")
+    total = _cumulative(stats, loop_file, "simulate")
+    parts = {f"{instance} doStep": seconds for instance, seconds in sorted(fmu_steps.items())}
+    parts["fmpy and FMU binary layer of doStep"] = do_step - sum(fmu_steps.values())
+    parts["get/set, output getters included"] = get_set
+    parts["results (CSV, metrics)"] = results
+    parts["master loop itself"] = loop - do_step - get_set - results
+    return {"scenario": scenario.name, "simulated_s": run["t_end"], "status": run["status"],
+            "stepping_s": loop, "setup_s": total - loop, "parts_s": parts,
+            "parts_share": {k: v / loop for k, v in parts.items()} if loop > 0 else {}}
