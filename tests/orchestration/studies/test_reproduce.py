@@ -195,7 +195,7 @@ def _synthetic_csv(path: Path, t_end: float, moving_until: float) -> None:
             rec.write(float(t), [float(v) for v in row])
 
 
-def test_deflection_evidence_and_figure_of_a_diverged_run(tmp_path):
+def test_deflection_evidence_and_figure_of_a_diverged_run(tmp_path, request):
     csv = tmp_path / "run" / "results.csv"
     _synthetic_csv(csv, t_end=3.0, moving_until=1.05)
     evidence = reproduce.deflection_evidence(csv)
@@ -206,6 +206,7 @@ def test_deflection_evidence_and_figure_of_a_diverged_run(tmp_path):
     entry = _entry("case2_proposed_alpha0.8", alpha=0.8, status="diverged", t_end=3.0, t_invalid=1.5,
                    deflection_ratio_limit=0.1, results_csv="run/results.csv")
     fig = figures.draw_run(entry, tmp_path, "Fig. 8")
+    request.addfinalizer(lambda: figures.plt.close(fig))   # pyplot's current figure must not outlive the test
     ax = fig.axes[0]
     assert ax.get_xlim() == (0.0, 20.0)       # the axis covers the stop time, not just the run
     legend = [t.get_text() for t in ax.get_legend().get_texts()]
