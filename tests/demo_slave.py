@@ -1,6 +1,6 @@
 """A small slave exercising every feature of FlexarmSlave, built into an FMU by the tests.
 
-It is copied into the FMU's package copy next to ``slave_base.py``, hence the relative import.
+It is copied into the FMU's package copy next to its ``base`` package, hence the relative import.
 Model: a first-order lag per channel, x' = (gain * u - x) / tau, integrated exactly over each step,
 with a direct-feedthrough output y_ff = x + d * u.
 """
@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from .slave_base import FlexarmSlave
+from .base import FlexarmSlave
 
 
 class DemoSlave(FlexarmSlave):

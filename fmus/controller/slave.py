@@ -10,7 +10,7 @@ inputs held at the values set before the call (see :mod:`.integrator`).
 import numpy as np
 from pythonfmu.enums import Fmi2Status
 
-from ..slave_base import FlexarmSlave
+from ..base import FlexarmSlave
 from .integrator import DEFAULT_MAX_SUBSTEP, integrate_weights
 from .laws import LewisLaw, ProposedLaw
 

@@ -8,7 +8,7 @@ loop.
 import numpy as np
 from pythonfmu.enums import Fmi2Status
 
-from ..slave_base import FlexarmSlave
+from ..base import FlexarmSlave
 from .arm_model import MAX_MODES, ArmModel, ArmParameters
 from .integrator import Ros34pw2Integrator, StepFailure
 

@@ -2,7 +2,7 @@
 
 import math
 
-from ..slave_base import STEPPING, TERMINATED, FlexarmSlave
+from ..base import STEPPING, TERMINATED, FlexarmSlave
 from .trajectory import PAPER_T_SWITCH, PROFILE_NAMES, Trajectory
 
 

@@ -33,7 +33,7 @@ from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from flexarm.fmus.slave_base import FmuInputError
+from flexarm.fmus.base import FmuInputError
 from flexarm.orchestration.cosim.recorder import variable_name
 from flexarm.orchestration.cosim.system import VariableRef
 from flexarm.orchestration.engines.scenarios import (

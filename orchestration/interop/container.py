@@ -65,7 +65,7 @@ from fmpy.container_fmu import __version__ as CONTAINER_VERSION
 from fmpy.container_fmu import write_configuration
 from fmpy.container_fmu.config import Component, Configuration, Connection
 
-from flexarm.fmus.slave_base import AUTHOR, LICENSE, PACKAGE_VERSION, generation_time
+from flexarm.fmus.base.about import AUTHOR, LICENSE, PACKAGE_VERSION, generation_time
 from flexarm.orchestration.cosim.system import SystemPlan, plan_system
 from flexarm.orchestration.engines.scenarios import CONTROLLER, PLANT, TRAJECTORY, Scenario
 from flexarm.orchestration.errors import ConfigurationError

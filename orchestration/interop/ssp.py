@@ -59,7 +59,8 @@ from fmpy.model_description import ModelVariable
 from fmpy.ssp import simulation as fmpy_ssp
 from fmpy.ssp.ssd import Component, Parameter, ParameterSet, read_ssd
 
-from flexarm.fmus.slave_base import AUTHOR, LICENSE, PACKAGE_VERSION, base_unit_exponents
+from flexarm.fmus.base.about import AUTHOR, LICENSE, PACKAGE_VERSION
+from flexarm.fmus.base.units import base_unit_exponents
 from flexarm.orchestration.cosim.fmu_log_callbacks import InstanceCallbacks
 from flexarm.orchestration.cosim.system import Connection, SystemPlan, SystemSpec, VariableRef, plan_system
 from flexarm.orchestration.engines.scenarios import Scenario

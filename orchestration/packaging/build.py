@@ -27,7 +27,7 @@ from pythonfmu.builder import FmuBuilder
 import flexarm.fmus
 from flexarm.fmus.c_compiler import find_c_compiler
 from flexarm.fmus.plant import native_library
-from flexarm.fmus.slave_base import PACKAGE_VERSION
+from flexarm.fmus.base.about import PACKAGE_VERSION
 from flexarm.orchestration.errors import BuildError
 
 #: Every FMU of the project: (model name = class name = modelIdentifier, module defining the class).

@@ -305,7 +305,7 @@ def profile_step(scenario: Scenario, fmus, work_dir: Path) -> Dict[str, object]:
     fmu_steps: Dict[str, float] = {}
     for (file, _, name), (_, _, _, cumulative, _) in stats.items():
         found = _FMU_PACKAGE.search(file)
-        if name == "do_step" and found and file.endswith("slave_base.py"):
+        if name == "do_step" and found and Path(file).as_posix().endswith("base/slave.py"):
             instance = instance_of.get(found["model"], found["model"])
             fmu_steps[instance] = fmu_steps.get(instance, 0.0) + cumulative
     loop_file = "orchestration/cosim/master.py"

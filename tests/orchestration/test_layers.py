@@ -63,7 +63,7 @@ def layer(module: str) -> str:
 
 def test_the_graph_is_read():
     assert "flexarm.orchestration.cosim.master" in GRAPH["flexarm.orchestration.engines.runner"]
-    assert "flexarm.fmus.slave_base" in GRAPH["flexarm.fmus.plant.slave"]      # a relative import
+    assert "flexarm.fmus.base" in GRAPH["flexarm.fmus.plant.slave"]      # a relative import
 
 
 @pytest.mark.parametrize("module", sorted(m for m in GRAPH if m.startswith("flexarm.orchestration.")

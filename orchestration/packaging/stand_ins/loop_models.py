@@ -17,13 +17,13 @@ its own cost per step measured against FMUs that cost almost nothing:
 * ForceArm: FakeArm with the torque input in N instead of N.m (unit mismatch).
 
 An FMU source, not a module of this package: `packaging.stand_ins` copies it into the FMU's
-copy of the ``fmus`` package, next to ``slave_base.py``, hence the relative import.
+copy of the ``fmus`` package, next to its ``base`` package, hence the relative import.
 """
 import math
 
 import numpy as np
 
-from .slave_base import FlexarmSlave
+from .base import FlexarmSlave
 
 _CONTROLLER_INPUTS = ("y", "y_dot", "y_d", "y_d_dot", "y_d_ddot")
 NEVER = 1e9   # s, default of the failure hooks

@@ -34,7 +34,7 @@ def test_archive_layout(demo_fmu):
         assert archive.read("binaries/linux64/pythonfmu-export.so") != loader
         package = build.package_name("DemoSlave")
         assert package == "flexarm_DemoSlave_0_1_0"
-        assert f"resources/{package}/slave_base.py" in names and f"resources/{package}/demo_slave.py" in names
+        assert f"resources/{package}/base/slave.py" in names and f"resources/{package}/demo_slave.py" in names
         assert archive.read("resources/slavemodule.txt").decode().strip() == "flexarm_DemoSlave_slave"
         script = archive.read("resources/flexarm_DemoSlave_slave.py").decode()
         assert f"from {package}.demo_slave import DemoSlave as _Model" in script
@@ -76,7 +76,7 @@ def test_ensure_fmus_rebuilds_only_when_missing_or_stale(tmp_path, monkeypatch):
         (out_dir / f"{model}.fmu").write_bytes(b"fmu")
         return out_dir / f"{model}.fmu"
 
-    monkeypatch.setattr(build, "FMU_REGISTRY", (("Base", "flexarm.fmus.slave_base"),))
+    monkeypatch.setattr(build, "FMU_REGISTRY", (("Base", "flexarm.fmus.base.slave"),))
     monkeypatch.setattr(build, "build_fmu", fake_build)
     assert ensure_fmus(tmp_path) == {"Base": tmp_path / "Base.fmu"}
     ensure_fmus(tmp_path)

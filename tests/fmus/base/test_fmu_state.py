@@ -14,7 +14,7 @@ from fmpy import read_model_description
 from fmpy_host import FmpyInstance, status_of
 from test_slave_base import DemoSlave, _initialized
 
-from flexarm.fmus.slave_base import STEPPING, FmuInputError
+from flexarm.fmus.base import STEPPING, FmuInputError
 
 FMI_ERROR = 3
 STEPS_BEFORE, STEPS_AFTER = 4, 4

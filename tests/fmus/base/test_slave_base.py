@@ -11,14 +11,15 @@ from fmpy.validation import validate_fmu
 from fmpy_host import FmpyInstance, status_of
 from pythonfmu.enums import Fmi2Status
 
-from flexarm.fmus.slave_base import FlexarmSlave, FmuInputError, base_unit_exponents
+from flexarm.fmus.base import FlexarmSlave, FmuInputError
+from flexarm.fmus.base.units import base_unit_exponents
 
 FMI_ERROR, FMI_DISCARD = 3, 2
 
 
 def _load_demo_module():
-    # The demo module imports ".slave_base" relatively, as it does inside the FMU's package copy.
-    path = Path(__file__).resolve().parents[1] / "demo_slave.py"
+    # The demo module imports ".base" relatively, as it does inside the FMU's package copy.
+    path = Path(__file__).resolve().parents[2] / "demo_slave.py"
     spec = importlib.util.spec_from_file_location("flexarm.fmus.demo_slave", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -1,0 +1,302 @@
+"""`FlexarmSlave`: the FMI entry points every slave of the project shares, on top of pythonfmu's `Fmi2Slave`.
+
+Subclasses declare their variables (`FlexarmSlave.declare`, see :mod:`.variables`) and implement
+`advance`; this class runs the FMI 2.0 state machine (:mod:`.lifecycle`), checks every value a host
+sets (:mod:`.validation`, :mod:`.access`), saves and restores the FMU state (:mod:`.fmu_state`) and
+describes itself (:mod:`.model_description`).
+
+Error handling across the binary boundary: pythonfmu's binary reports a Python exception as
+fmi2Fatal and releases its reference to the Python instance while doing so, after which the
+instance must not be used again. Input errors are not fatal: every FMI entry point logs an
+`FmuInputError` raised below it at fmi2Error status and, when the slave runs inside the binary
+(recognised by the ``logger`` handle the binary passes to the constructor), returns normally; the
+FMU's loader library then reports fmi2Error for that call. Used directly from Python, the entry
+points raise it.
+
+``fmi2Reset`` needs no code here: pythonfmu's binary answers it by constructing a fresh Python
+instance, so every variable is back at its start value.
+"""
+from abc import abstractmethod
+from typing import TYPE_CHECKING, Any, Callable, Dict, List, NoReturn, Optional, Sequence, Set, Tuple, TypeVar
+from xml.etree.ElementTree import Element
+
+import numpy as np
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Status
+
+from . import fmu_state
+from .about import AUTHOR, LICENSE, PACKAGE_VERSION
+from .access import PlanCache, Reader, WritePlan, read_plan, write_plan
+from .lifecycle import INITIALIZATION, INSTANTIATED, STEPPING, TERMINATED, check_experiment, check_step, require_state
+from .model_description import model_description
+from .validation import FmuInputError
+from .variables import Getter, ScalarVariableSpec, declare_scalars
+
+Result = TypeVar("Result")
+
+
+class FlexarmSlave(Fmi2Slave):
+    """Base class of the project's slaves; subclasses declare variables and implement `advance`.
+
+    Subclass hooks: `on_initialize()` (called by ``fmi2ExitInitializationMode``, or earlier when a
+    host reads a variable in Initialization Mode, and again if values were set since: it must compute
+    everything from the current values),
+    `advance(t, h)` (the body of ``fmi2DoStep``) and, for state beyond the declared variables,
+    `internal_state()` / `restore_internal_state(state)` (``fmi2GetFMUstate`` and
+    ``fmi2SetFMUstate``). Class attributes: `description`,
+    `default_experiment` (dict with start_time, stop_time, step_size and optionally tolerance).
+    """
+
+    description: str = ""
+    default_experiment: Optional[Dict[str, float]] = None
+
+    if TYPE_CHECKING:
+        def __getattr__(self, name: str) -> Any:
+            """The declared variables: attributes `declare` creates at run time."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        # Fmi2Slave.__init__ shadows these class attributes with None on the instance.
+        self.description = type(self).description
+        self.default_experiment = type(self).default_experiment
+        self.author, self.license, self.version = AUTHOR, LICENSE, PACKAGE_VERSION
+        self._inside_fmu_binary = "logger" in kwargs
+        self._scalars: List[ScalarVariableSpec] = []
+        self._readers: PlanCache[Reader] = PlanCache(self._scalars, read_plan)
+        self._writers: PlanCache[WritePlan] = PlanCache(self._scalars, write_plan)
+        self._declared: Dict[str, str] = {}
+        self._warned: Set[str] = set()
+        self.state = INSTANTIATED
+        self._initial_values_current = False
+        self.time = 0.0
+        self.start_time = 0.0
+        self.stop_time: Optional[float] = None
+
+    # ------------------------------------------------------------------ declaration
+    def declare(self, name: str, causality: str, shape: Tuple[int, ...] = (), kind: type = float,
+                unit: Optional[str] = None, start: Any = None, min: Optional[float] = None,
+                max: Optional[float] = None, description: str = "", variability: Optional[str] = None,
+                depends_on: Sequence[str] = (), getter: Optional[Getter] = None) -> None:
+        """Create attribute ``self.<name>`` and register one FMI scalar variable per element.
+
+        shape () gives a Python scalar attribute and the variable ``name``; other shapes give a numpy
+        array and variables ``name[i]``, ``name[i,j]`` (1-based). `description` may use ``{i}``, ``{j}``,
+        ``{k}`` for the 1-based indices. `depends_on` lists the inputs (base names) an output depends on
+        directly; `getter(index)` computes an output element on demand instead of reading the array.
+        ValueError for a declaration FMI 2.0 does not allow (:func:`.variables.declare_scalars`).
+        """
+        scalars, value = declare_scalars(name, causality, tuple(shape), kind, unit, start, min, max, description,
+                                         variability, depends_on, getter, taken=self._declared)
+        self._declared[name] = causality
+        self._scalars.extend(scalars)
+        setattr(self, name, value)
+
+    # ------------------------------------------------------------------ subclass hooks
+    def on_initialize(self) -> None:
+        """Check parameters together and compute calculated parameters and outputs at the start time."""
+
+    @abstractmethod
+    def advance(self, t: float, h: float) -> bool:
+        """Advance from t to t + h; return False to report fmi2Discard, raise FmuInputError for caller errors."""
+
+    def internal_state(self) -> Dict[str, Any]:
+        """The slave's state beyond its declared variables, the time and the FMI state (e.g. an
+        integrator's state vector and carried step size), as a dict of numbers, strings, None, numpy
+        arrays and lists or dicts of these. Override together with `restore_internal_state`."""
+        return {}
+
+    def restore_internal_state(self, state: Dict[str, Any]) -> None:
+        """Restore what `internal_state` returned (arrays come back as numpy arrays). Called after the
+        declared variables, the time and the FMI state are restored, so objects derived from the
+        parameters can be rebuilt from the restored values; `state` may come from a fresh instance
+        that was never initialized."""
+
+    # ------------------------------------------------------------------ messages
+    def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: Optional[str] = None,
+            debug: Any = None) -> None:
+        """Queue a message for the host; inside the FMU binary, ``%`` is escaped because the binary hands
+        the text to the host's printf-style logger as the format string."""
+        if self._inside_fmu_binary:
+            msg = msg.replace("%", "%%")
+        super().log(msg, status, category)
+
+    def reject(self, msg: str) -> NoReturn:
+        """Raise FmuInputError(msg); the FMI entry point it passes logs `msg` at fmi2Error status."""
+        raise FmuInputError(msg)
+
+    def warn_once(self, key: str, msg: str) -> None:
+        """Log `msg` at fmi2Warning status the first time `key` is seen by this instance."""
+        if key not in self._warned:
+            self._warned.add(key)
+            self.log(msg, Fmi2Status.warning)
+
+    def _contained(self, call: Callable[[], Result], on_error: Callable[[], Result]) -> Result:
+        """Run one FMI entry point; an FmuInputError is logged at fmi2Error status and, inside the FMU
+        binary, becomes the return value `on_error()` so that the binary keeps the instance (see
+        the module docstring)."""
+        try:
+            return call()
+        except FmuInputError as error:
+            self.log(str(error), Fmi2Status.error)
+            if not self._inside_fmu_binary:
+                raise
+            return on_error()
+
+    # ------------------------------------------------------------------ FMI state machine
+    def setup_experiment(self, start_time: float, stop_time: Optional[float] = None,
+                         tolerance: Optional[float] = None) -> None:
+        def call() -> None:
+            require_state("fmi2SetupExperiment", self.state, INSTANTIATED)
+            check_experiment(start_time, stop_time)
+            self.start_time = self.time = float(start_time)
+            self.stop_time = None if stop_time is None else float(stop_time)
+        return self._contained(call, lambda: None)
+
+    def enter_initialization_mode(self) -> None:
+        def call() -> None:
+            require_state("fmi2EnterInitializationMode", self.state, INSTANTIATED)
+            self.state = INITIALIZATION
+            self._initial_values_current = False
+        return self._contained(call, lambda: None)
+
+    def exit_initialization_mode(self) -> None:
+        def call() -> None:
+            require_state("fmi2ExitInitializationMode", self.state, INITIALIZATION)
+            self._compute_initial_values()
+            self.state = STEPPING
+        return self._contained(call, lambda: None)
+
+    def _compute_initial_values(self) -> None:
+        """Run `on_initialize` unless it already ran on the current values. In Initialization Mode a host
+        may read the initial unknowns (outputs, calculated parameters; FMI 2.0 section 2.2.8) before
+        fmi2ExitInitializationMode, e.g. to propagate them through connections, so a read there
+        computes them; any set value makes them out of date again."""
+        if not self._initial_values_current:
+            self.on_initialize()
+            self._initial_values_current = True
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        def call() -> bool:
+            require_state("fmi2DoStep", self.state, STEPPING)
+            check_step(current_time, step_size, self.time)
+            completed = self.advance(float(current_time), float(step_size))
+            if not isinstance(completed, (bool, np.bool_)):
+                raise TypeError(f"{type(self).__name__}.advance must return True or False, not {completed!r}")
+            if completed:
+                self.time = float(current_time) + float(step_size)
+            return bool(completed)
+        return self._contained(call, lambda: False)
+
+    def terminate(self) -> None:
+        """fmi2Terminate; a second call is an error (the FMI 2.0 state machine does not allow
+        fmi2Terminate in state terminated; fmi2Reset leaves that state)."""
+        def call() -> None:
+            if self.state == TERMINATED:
+                raise FmuInputError("fmi2Terminate is not allowed in state terminated (it was already called)")
+            self.state = TERMINATED
+        return self._contained(call, lambda: None)
+
+    # ------------------------------------------------------------------ FMU state (see fmu_state)
+    def _get_fmu_state(self) -> bytes:
+        """fmi2GetFMUstate: a complete snapshot, already in its serialized form."""
+        return fmu_state.encode(type(self).__name__, dict(
+            state=self.state, time=self.time, start_time=self.start_time, stop_time=self.stop_time,
+            warned=sorted(self._warned), variables={name: getattr(self, name) for name in self._declared},
+            internal=self.internal_state()))
+
+    def _set_fmu_state(self, state: bytes) -> None:
+        """fmi2SetFMUstate: restore a snapshot of `_get_fmu_state` (of this or another instance of the
+        same model); a foreign or corrupt state is refused with fmi2Error and changes nothing."""
+        def call() -> None:
+            snapshot = fmu_state.decode(type(self).__name__, state, self._declared)
+            kinds = {spec.base: spec.kind for spec in self._scalars}
+            values = {name: fmu_state.restored_value(name, value, getattr(self, name), kinds[name])
+                      for name, value in snapshot["variables"].items()}
+            for name, value in values.items():
+                setattr(self, name, value)
+            self.state, self.time = snapshot["state"], float(snapshot["time"])
+            self.start_time = float(snapshot["start_time"])
+            self.stop_time = None if snapshot["stop_time"] is None else float(snapshot["stop_time"])
+            self._warned = set(snapshot["warned"])
+            self._initial_values_current = False
+            self.restore_internal_state(snapshot["internal"])
+        return self._contained(call, lambda: None)
+
+    @staticmethod
+    def _fmu_state_to_bytes(state: bytes) -> bytes:
+        """fmi2SerializeFMUstate: the state object is its own serialized form."""
+        return bytes(state)
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes) -> bytes:
+        """fmi2DeSerializeFMUstate: checked when it is set (`_set_fmu_state`)."""
+        return bytes(data)
+
+    # ------------------------------------------------------------------ get / set (see access)
+    def _get(self, vrs: List[int], kind: type) -> List[Any]:
+        def call() -> List[Any]:
+            read = self._readers.get(vrs, kind)
+            if self.state == INITIALIZATION:
+                self._compute_initial_values()
+            return read(self)
+        return self._contained(call, lambda: [kind(0)] * len(vrs))
+
+    def _set(self, vrs: List[int], values: List[Any], kind: type) -> None:
+        """Validate every value first, then assign them all, so a rejected call changes nothing."""
+        def call() -> None:
+            plan = self._writers.get(vrs, kind)
+            if len(values) != len(plan.specs):
+                raise FmuInputError(f"{len(values)} values given for {len(plan.specs)} value references")
+            if plan.specs and self.state == TERMINATED:
+                raise FmuInputError(f"{plan.specs[0].name} cannot be set after fmi2Terminate")
+            if plan.fixed is not None and self.state == STEPPING:
+                raise FmuInputError(f"{plan.fixed.name} is a fixed parameter and cannot be changed after "
+                                    "initialization")
+            plan.check(values)
+            plan.write(self, values)
+            self._initial_values_current = False
+        return self._contained(call, lambda: None)
+
+    def get_real(self, vrs: List[int]) -> List[float]:
+        return self._get(vrs, float)
+
+    def get_integer(self, vrs: List[int]) -> List[int]:
+        return self._get(vrs, int)
+
+    def get_boolean(self, vrs: List[int]) -> List[bool]:
+        return self._get(vrs, bool)
+
+    def get_string(self, vrs: List[int]) -> List[str]:
+        return self._get(vrs, str)
+
+    def set_real(self, vrs: List[int], values: List[float]) -> None:
+        return self._set(vrs, values, float)
+
+    def set_integer(self, vrs: List[int], values: List[int]) -> None:
+        return self._set(vrs, values, int)
+
+    def set_boolean(self, vrs: List[int], values: List[bool]) -> None:
+        return self._set(vrs, values, bool)
+
+    def set_string(self, vrs: List[int], values: List[str]) -> None:
+        return self._set(vrs, values, str)
+
+    def value_reference(self, name: str) -> int:
+        """Value reference of the scalar variable with structured name `name`."""
+        for vr, spec in enumerate(self._scalars):
+            if spec.name == name:
+                return vr
+        raise KeyError(name)
+
+    @property
+    def scalar_variables(self) -> Tuple[ScalarVariableSpec, ...]:
+        """The FMI scalar variables in value-reference order (value reference = position)."""
+        return tuple(self._scalars)
+
+    # ------------------------------------------------------------------ modelDescription.xml
+    def to_xml(self, model_options: Optional[Dict[str, str]] = None) -> Element:
+        """The complete FMI 2.0 modelDescription (see :mod:`.model_description`)."""
+        starts = {vr: read_plan(self._scalars, [vr], spec.kind)(self)[0]
+                  for vr, spec in enumerate(self._scalars) if spec.has_start}
+        return model_description(type(self).__name__, self.description, self._scalars, starts,
+                                 self.log_categories, self.default_experiment)
