@@ -2,14 +2,21 @@
 
 Each FMU carries its own copy of the ``fmus`` package under a name unique to the model and version
 (``flexarm_FlexibleArm_0_1_0``), so several FMUs can live in one Python process, plus a one-class
-slave script that pythonfmu's binary instantiates. pythonfmu's builder writes the FMU; the result is
+slave script that pythonfmu's binary instantiates. The copy holds only what the model runs: the
+parts of ``fmus`` (sub-packages, top-level modules) its module imports, directly or not
+(`carried_parts`): TipTrajectory.fmu has ``base`` and ``reference``, no plant or controller code.
+Each FMU is rebuilt only when its own sources change (`source_digest`, one per model in the
+stamp file), so a plant edit rebuilds FlexibleArm.fmu alone. pythonfmu's builder writes the FMU; the result is
 then rewritten with sorted entries and fixed timestamps, and on Linux its binary is moved aside to
 ``binaries/linux64/pythonfmu-export.so`` behind our loader (``fmus/loader/flexarm_loader.c``), which
 makes the FMU loadable by C hosts without Python and reports input errors as fmi2Error.
 """
 from __future__ import annotations
 
+import ast
+import functools
 import hashlib
+import json
 import os
 import shutil
 import subprocess
@@ -19,15 +26,15 @@ import tempfile
 import warnings
 import zipfile
 from pathlib import Path
-from typing import Dict, Mapping, Optional
+from typing import Dict, Iterator, List, Mapping, Optional, Sequence, Set, Tuple
 
 import pythonfmu
 from pythonfmu.builder import FmuBuilder
 
 import flexarm.fmus
+from flexarm.fmus.base.about import PACKAGE_VERSION
 from flexarm.fmus.c_compiler import find_c_compiler
 from flexarm.fmus.plant import native_library
-from flexarm.fmus.base.about import PACKAGE_VERSION
 from flexarm.orchestration.errors import BuildError
 
 #: Every FMU of the project: (model name = class name = modelIdentifier, module defining the class).
@@ -40,17 +47,17 @@ FMU_REGISTRY = (
 
 FMUS_PACKAGE = flexarm.fmus.__name__
 FMUS_DIR = Path(flexarm.fmus.__file__).resolve().parent
-LOADER_SOURCE = FMUS_DIR / "loader" / "flexarm_loader.c"
+LOADER_DIR = "loader"
+LOADER_SOURCE = FMUS_DIR / LOADER_DIR / "flexarm_loader.c"
 LOADER_FLAGS = ("-shared", "-fPIC", "-O2", "-fvisibility=hidden")
 LOADER_LIBS = ("-ldl", "-lpthread")
 INNER_BINARY = "pythonfmu-export.so"
 PYTHON_SETTINGS = "flexarm_python.txt"
 REQUIREMENTS = "numpy>=1.24\n"
+#: {model: source digest} of the FMUs in an output directory, as JSON.
 STAMP = ".build-stamp"
 #: Timestamp of every zip entry, for reproducible archives (the earliest one zip can store).
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
-_IGNORED = shutil.ignore_patterns("__pycache__", "*.pyc")
-
 
 
 def package_name(model: str) -> str:
@@ -72,12 +79,76 @@ def python_settings() -> str:
             f"PYTHONPATH={os.pathsep.join(paths)}\n")
 
 
-def source_digest() -> str:
-    """Hash of everything an FMU is made of: the fmus/ sources (loader included), this builder,
-    the pythonfmu version and the recorded Python settings."""
+def _part_of(relative: str, level: int, module: Optional[str], names: Sequence[str]) -> List[str]:
+    """The top-level parts of ``fmus`` that one relative import (``from <level dots><module> import
+    <names>``) in the file at package path `relative` refers to."""
+    package = Path(relative).parent.parts
+    anchor = list(package[:len(package) - (level - 1)])
+    target = anchor + (module.split(".") if module else [])
+    return [target[0]] if target else list(names)
+
+
+def _statements(body: Sequence[ast.stmt]) -> Iterator[ast.stmt]:
+    """Every statement of `body`, nested ones (functions, classes, branches, handlers) included."""
+    for statement in body:
+        yield statement
+        for field in ("body", "orelse", "finalbody", "handlers"):
+            yield from _statements(getattr(statement, field, ()))
+
+
+@functools.lru_cache(maxsize=None)
+def _imported_parts(relative: str, text: str) -> Tuple[str, ...]:
+    """The top-level parts of ``fmus`` that the Python source `text` (at package path `relative`)
+    imports; the sources inside ``fmus`` import each other relatively only."""
+    if "from ." not in text:
+        return ()
+    return tuple(part for node in _statements(ast.parse(text).body) if isinstance(node, ast.ImportFrom) and node.level
+                 for part in _part_of(relative, node.level, node.module, [alias.name for alias in node.names]))
+
+
+def _part_files(part: str, extra_modules: Mapping[str, Path]) -> Dict[str, Path]:
+    """{path inside the package copy: source file} of one top-level part of ``fmus``: a sub-package
+    folder, a module or an added module (`extra_modules`); BuildError if there is no such part."""
+    module = f"{part}.py"
+    if module in extra_modules:
+        return {module: Path(extra_modules[module])}
+    folder = FMUS_DIR / part
+    if folder.is_dir():
+        return {path.relative_to(FMUS_DIR).as_posix(): path for path in sorted(folder.rglob("*"))
+                if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc"}
+    if (FMUS_DIR / module).is_file():
+        return {module: FMUS_DIR / module}
+    raise BuildError(f"{part}: no such module or sub-package of the fmus package (it does not exist)")
+
+
+def carried_parts(module: str, extra_modules: Mapping[str, Path] = {}) -> Dict[str, Path]:
+    """{path inside the package copy: source file} of what the FMU of `module` (a module of the
+    flexarm.fmus package) carries: the package's ``__init__.py`` and every top-level part of
+    ``fmus`` (sub-package or module; `extra_modules` add their own) that `module` imports, directly
+    or through other parts. The loader's sources are compiled, never carried."""
+    files = {"__init__.py": FMUS_DIR / "__init__.py"}
+    todo = [module[len(FMUS_PACKAGE) + 1:].split(".")[0]]
+    seen: Set[str] = set()
+    while todo:
+        part = todo.pop()
+        if part not in seen:
+            seen.add(part)
+            found = _part_files(part, extra_modules)
+            files.update(found)
+            for relative, source in found.items():
+                if relative.endswith(".py"):
+                    todo += _imported_parts(relative, source.read_text())
+    return files
+
+
+def source_digest(module: str) -> str:
+    """Hash of everything the FMU of `module` is made of: the sources it carries (`carried_parts`),
+    the loader's, this builder, the pythonfmu version and the recorded Python settings."""
     digest = hashlib.sha256()
-    for path in sorted(p for p in FMUS_DIR.rglob("*") if p.is_file() and "__pycache__" not in p.parts):
-        digest.update(str(path.relative_to(FMUS_DIR)).encode() + b"\0" + path.read_bytes() + b"\0")
+    loader = {path.relative_to(FMUS_DIR).as_posix(): path for path in sorted((FMUS_DIR / LOADER_DIR).iterdir())
+              if path.is_file()}
+    for relative, path in sorted({**carried_parts(module), **loader}.items()):
+        digest.update(relative.encode() + b"\0" + path.read_bytes() + b"\0")
     digest.update(Path(__file__).read_bytes())
     digest.update(pythonfmu.__version__.encode() + python_settings().encode())
     return digest.hexdigest()
@@ -182,8 +253,8 @@ def build_fmu(model: str, module: str, out_dir: Path, loader: Optional[Path],
     with tempfile.TemporaryDirectory(prefix="flexarm_build_") as work:
         work_dir = Path(work)
         package_dir = work_dir / package
-        shutil.copytree(FMUS_DIR, package_dir, ignore=_IGNORED)
-        for relative, source in extra_modules.items():
+        for relative, source in {**carried_parts(module, extra_modules), **extra_modules}.items():
+            (package_dir / relative).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(source, package_dir / relative)
         if not _module_file(package_dir, module).is_file():
             raise BuildError(f"{model}: module {module} does not exist")
@@ -216,30 +287,35 @@ def _add_plant_library(package_dir: Path, module: str) -> None:
     shutil.copy2(library, package_dir / "plant" / "native" / native_library.LIBRARY_NAME)
 
 
-def _stamp_current(out_dir: Path, digest: str, models) -> bool:
-    stamp = out_dir / STAMP
-    return (stamp.is_file() and stamp.read_text() == digest
-            and all((out_dir / f"{model}.fmu").is_file() for model in models))
+def _read_stamp(out_dir: Path) -> Dict[str, str]:
+    """{model: source digest} of the FMUs built into `out_dir`; empty if unknown."""
+    try:
+        stamp = json.loads((out_dir / STAMP).read_text())
+    except (OSError, ValueError):
+        return {}
+    return stamp if isinstance(stamp, dict) else {}
 
 
 def build_fmus(out_dir: Path = Path("build/fmus"), force: bool = False) -> Dict[str, Path]:
     """Build every FMU of `FMU_REGISTRY` into `out_dir`.
 
-    Unless `force`, FMUs already built from identical sources (see `source_digest`) are kept.
+    Unless `force`, an FMU already built from identical sources (see `source_digest`) is kept.
     Returns {model name: FMU path}; raises BuildError when a compiler or pythonfmu step fails.
     """
     out_dir = Path(out_dir)
-    models = [model for model, _ in FMU_REGISTRY]
-    digest = source_digest()
-    if force or not _stamp_current(out_dir, digest, models):
+    digests = {model: source_digest(module) for model, module in FMU_REGISTRY}
+    built = {} if force else _read_stamp(out_dir)
+    stale = [(model, module) for model, module in FMU_REGISTRY
+             if built.get(model) != digests[model] or not (out_dir / f"{model}.fmu").is_file()]
+    if stale:
         out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / STAMP).unlink(missing_ok=True)
         with tempfile.TemporaryDirectory(prefix="flexarm_loader_") as work:
             loader = compile_loader(Path(work))
-            for model, module in FMU_REGISTRY:
+            for model, module in stale:
                 build_fmu(model, module, out_dir, loader)
-        (out_dir / STAMP).write_text(digest)
-    return {model: out_dir / f"{model}.fmu" for model in models}
+                built[model] = digests[model]
+                (out_dir / STAMP).write_text(json.dumps(built, indent=1, sort_keys=True) + "\n")
+    return {model: out_dir / f"{model}.fmu" for model, _ in FMU_REGISTRY}
 
 
 def ensure_fmus(out_dir: Path = Path("build/fmus")) -> Dict[str, Path]:

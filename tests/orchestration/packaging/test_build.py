@@ -118,16 +118,113 @@ def test_package_version_matches_the_distribution():
     assert re.search(r'^version = "([^"]+)"', pyproject, re.MULTILINE).group(1) == build.PACKAGE_VERSION
 
 
-def test_source_digest_follows_the_c_sources(tmp_path, monkeypatch):
+#: The parts of the fmus package (top-level folders and modules) each project FMU must not carry.
+FOREIGN_PARTS = {
+    "FlexibleArm": {"controller", "reference", "loader"},
+    "NNTipController": {"plant", "reference", "loader"},
+    "LewisNNController": {"plant", "reference", "loader"},
+    "TipTrajectory": {"plant", "controller", "loader"},
+}
+OWN_PART = {"FlexibleArm": "plant", "NNTipController": "controller", "LewisNNController": "controller",
+            "TipTrajectory": "reference"}
+
+
+def _package_entries(fmu: Path, model: str):
+    """{path inside the FMU's package copy: uncompressed size}."""
+    prefix = f"resources/{build.package_name(model)}/"
+    with zipfile.ZipFile(fmu) as archive:
+        return {info.filename[len(prefix):]: info.file_size for info in archive.infolist()
+                if info.filename.startswith(prefix)}
+
+
+def test_each_fmu_carries_only_its_own_code(fmu_dir):
+    for model, fmu in fmu_dir.items():
+        entries = _package_entries(fmu, model)
+        parts = {name.split("/")[0] for name in entries}
+        assert {"__init__.py", "base", OWN_PART[model]} <= parts, model
+        assert not parts & FOREIGN_PARTS[model], (model, parts & FOREIGN_PARTS[model])
+        assert ("arm_terms" in " ".join(entries)) == (model == "FlexibleArm"), model
+
+
+def test_the_fmus_without_the_plant_are_small(fmu_dir):
+    """The plant's generated terms (Python and C) and compiled library are most of its FMU; the other
+    FMUs, without them, have package copies under a tenth of the plant's."""
+    copy_size = {model: sum(_package_entries(fmu, model).values()) for model, fmu in fmu_dir.items()}
+    for model in ("NNTipController", "LewisNNController", "TipTrajectory"):
+        assert copy_size[model] < copy_size["FlexibleArm"] / 10, copy_size
+        assert fmu_dir[model].stat().st_size < fmu_dir["FlexibleArm"].stat().st_size / 2, model
+    assert copy_size["TipTrajectory"] < copy_size["NNTipController"]
+
+
+def test_carried_parts_follow_the_imports():
+    demo = {name: TESTS_DIR / name for name in ("demo_slave.py", "failing_slaves.py")}
+    carried = build.carried_parts("flexarm.fmus.failing_slaves", demo)
+    assert {name.split("/")[0] for name in carried} == {"__init__.py", "base", "demo_slave.py", "failing_slaves.py"}
+    assert carried["demo_slave.py"] == demo["demo_slave.py"]
+    plant = build.carried_parts("flexarm.fmus.plant.slave")
+    assert "c_compiler.py" in plant and "plant/native/arm_terms.c" in plant     # through plant.native_library
+    with pytest.raises(BuildError, match="demo_slave: no such module"):    # imported, not given
+        build.carried_parts("flexarm.fmus.failing_slaves", {"failing_slaves.py": demo["failing_slaves.py"]})
+
+
+@pytest.fixture
+def source_copy(tmp_path, monkeypatch) -> Path:
+    """A copy of the fmus sources that the builder reads instead of the real ones."""
     sources = tmp_path / "fmus"
     shutil.copytree(build.FMUS_DIR, sources, ignore=shutil.ignore_patterns("__pycache__"))
     monkeypatch.setattr(build, "FMUS_DIR", sources)
-    digests = [build.source_digest()]
-    for c_source in ("plant/native/integrator.c", "plant/native/arm_terms.h", "loader/flexarm_loader.c"):
-        with open(sources / c_source, "a") as source:
-            source.write("\n/* changed */\n")
-        digests.append(build.source_digest())
-    assert len(set(digests)) == len(digests)
+    return sources
+
+
+def _edit(path: Path) -> None:
+    with open(path, "a") as source:
+        source.write("\n/* changed */\n" if path.suffix in (".c", ".h") else "\n# changed\n")
+
+
+def test_source_digests_follow_what_each_fmu_carries(source_copy):
+    """Editing one source changes the digests of exactly the FMUs that carry it (or, for the
+    loader, have it compiled into their binary)."""
+    controllers = {"NNTipController", "LewisNNController"}
+    expected = {"plant/native/integrator.c": {"FlexibleArm"}, "plant/native/arm_terms.h": {"FlexibleArm"},
+                "c_compiler.py": {"FlexibleArm"}, "controller/laws.py": controllers,
+                "reference/trajectory.py": {"TipTrajectory"}, "base/units.py": set(OWN_PART),
+                "loader/flexarm_loader.c": set(OWN_PART)}
+
+    def digests():
+        return {model: build.source_digest(module) for model, module in FMU_REGISTRY}
+
+    before, changed = digests(), {}
+    for source in expected:
+        _edit(source_copy / source)
+        after = digests()
+        changed[source] = {model for model in after if after[model] != before[model]}
+        before = after
+    assert changed == expected
+
+
+def test_a_plant_edit_rebuilds_only_the_plant_fmu(source_copy, tmp_path, monkeypatch):
+    built = []
+
+    def fake_build(model, module, out_dir, loader, extra_modules={}):
+        built.append(model)
+        (out_dir / f"{model}.fmu").write_bytes(b"fmu")
+        return out_dir / f"{model}.fmu"
+
+    monkeypatch.setattr(build, "build_fmu", fake_build)
+    monkeypatch.setattr(build, "compile_loader", lambda work_dir: None)
+    out_dir = tmp_path / "out"
+    ensure_fmus(out_dir)
+    assert sorted(built) == sorted(OWN_PART)
+    built.clear()
+    _edit(source_copy / "plant" / "arm_model.py")
+    ensure_fmus(out_dir)
+    assert built == ["FlexibleArm"]
+    built.clear()
+    ensure_fmus(out_dir)
+    assert built == []
+    _edit(source_copy / "base" / "slave.py")
+    ensure_fmus(out_dir)
+    assert sorted(built) == sorted(OWN_PART)
 
 
 def test_plant_fmu_runs_its_own_compiled_library(fmu_dir, tmp_path):
