@@ -18,7 +18,7 @@ from flexarm.orchestration.engines.scenarios import Scenario
 from flexarm.orchestration.studies.bench.timing import median_of, time_run
 
 
-def _on_instances(scenario: Scenario, fmus, measure: Callable[[List[master.Port]], float]) -> float:
+def on_instances(scenario: Scenario, fmus, measure: Callable[[List[master.Port]], float]) -> float:
     """Instantiate and initialize the scenario's units as the master does, resolve the start point,
     return measure(ports) (ports in the master's visiting order); the units are freed afterwards."""
     plan = plan_system(scenario.system(fmus))
@@ -78,7 +78,7 @@ def master_overhead(scenario: Scenario, fmus, n_steps: int, repeats: int, work_d
     run = median_of(repeats, lambda: time_run(scenario, fmus, work_dir), "stepping_s")
 
     def median_us(loop) -> float:
-        return statistics.median(_on_instances(scenario, fmus, lambda ports: loop(ports, h, n_steps))
+        return statistics.median(on_instances(scenario, fmus, lambda ports: loop(ports, h, n_steps))
                                  for _ in range(repeats)) / n_steps * 1e6
 
     bare, api = median_us(bare_fmpy_seconds), median_us(fmpy_api_seconds)

@@ -16,7 +16,7 @@ from flexarm.orchestration.studies.bench.timing import time_run
 _FMU_PACKAGE = re.compile(r"flexarm_(?P<model>[A-Za-z0-9]+?)_\d+_\d+_\d+[/\\]")
 
 
-def _cumulative(stats, file_end: str, function: str, callers_in: Optional[str] = None) -> float:
+def cumulative_time(stats, file_end: str, function: str, callers_in: Optional[str] = None) -> float:
     """Cumulative seconds of `function` in files ending with `file_end`; with `callers_in`, only
     the part called from files ending with that."""
     total = 0.0
@@ -50,12 +50,12 @@ def profile_step(scenario: Scenario, fmus, work_dir: Path) -> Dict[str, object]:
             instance = instance_of.get(found["model"], found["model"])
             fmu_steps[instance] = fmu_steps.get(instance, 0.0) + cumulative
     loop_file = "orchestration/cosim/master.py"
-    do_step = _cumulative(stats, "fmpy/fmi2.py", "fmi2DoStep", loop_file)
-    get_set = (_cumulative(stats, "fmpy/fmi2.py", "fmi2GetReal", loop_file)
-               + _cumulative(stats, "fmpy/fmi2.py", "fmi2SetReal", loop_file))
-    results = _cumulative(stats, "orchestration/engines/runner.py", "row")
-    loop = _cumulative(stats, loop_file, "_run")
-    total = _cumulative(stats, loop_file, "simulate")
+    do_step = cumulative_time(stats, "fmpy/fmi2.py", "fmi2DoStep", loop_file)
+    get_set = (cumulative_time(stats, "fmpy/fmi2.py", "fmi2GetReal", loop_file)
+               + cumulative_time(stats, "fmpy/fmi2.py", "fmi2SetReal", loop_file))
+    results = cumulative_time(stats, "orchestration/engines/runner.py", "row")
+    loop = cumulative_time(stats, loop_file, "_run")
+    total = cumulative_time(stats, loop_file, "simulate")
     parts = {f"{instance} doStep": seconds for instance, seconds in sorted(fmu_steps.items())}
     parts["fmpy and FMU binary layer of doStep"] = do_step - sum(fmu_steps.values())
     parts["get/set, output getters included"] = get_set

@@ -14,16 +14,10 @@ import pytest
 from flexarm.orchestration.cosim import master
 from flexarm.orchestration.cosim.progress import NoProgress
 from flexarm.orchestration.cosim.system import plan_system
-from flexarm.orchestration.studies.bench import (
-    QUICK,
-    REFERENCE,
-    _cumulative,
-    _on_instances,
-    bare_fmpy_seconds,
-    fmpy_api_seconds,
-    median_of,
-    per_call_us,
-)
+from flexarm.orchestration.studies.bench.overhead import bare_fmpy_seconds, fmpy_api_seconds, on_instances
+from flexarm.orchestration.studies.bench.profiling import cumulative_time
+from flexarm.orchestration.studies.bench.run import QUICK, REFERENCE
+from flexarm.orchestration.studies.bench.timing import median_of, per_call_us
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -123,7 +117,7 @@ def test_bare_loops_compute_what_the_master_computes(fmu_dir, loop):
                               stop_time=scenario.stop_time, step=h, output_interval=None, sink=sink,
                               progress=NoProgress(), stop=master.StopRequest())
     assert outcome.status == "completed" and sink.rows[-1][0] == pytest.approx(n_steps * h)
-    row = _on_instances(scenario, fmu_dir, lambda ports: (loop(ports, h, n_steps), list(ports[0].row))[1])
+    row = on_instances(scenario, fmu_dir, lambda ports: (loop(ports, h, n_steps), list(ports[0].row))[1])
     assert row == sink.rows[-1][1]
     assert row != sink.rows[0][1]              # the loop moved: the comparison is not of start values
 
@@ -137,10 +131,10 @@ def test_cumulative_times_keep_the_calls_from_the_named_caller():
         ("/other/fmi2.py", 1, "fmi2DoStep"): (1, 1, 0.0, 5.0, {(master_py, 1, "_run"): (1, 1, 0.0, 5.0)}),
         ("/site/fmpy/fmi2.py", 20, "fmi2GetReal"): (1, 1, 0.0, 7.0, {(master_py, 1, "_run"): (1, 1, 0.0, 7.0)}),
     }
-    assert _cumulative(stats, "fmpy/fmi2.py", "fmi2DoStep") == pytest.approx(0.9)
-    assert _cumulative(stats, "fmpy/fmi2.py", "fmi2DoStep", "orchestration/cosim/master.py") == pytest.approx(0.6)
-    assert _cumulative(stats, "fmpy/fmi2.py", "fmi2DoStep", "orchestration/engines/runner.py") == pytest.approx(0.3)
-    assert _cumulative(stats, "fmpy/fmi2.py", "fmi2SetReal") == 0.0
+    assert cumulative_time(stats, "fmpy/fmi2.py", "fmi2DoStep") == pytest.approx(0.9)
+    assert cumulative_time(stats, "fmpy/fmi2.py", "fmi2DoStep", "orchestration/cosim/master.py") == pytest.approx(0.6)
+    assert cumulative_time(stats, "fmpy/fmi2.py", "fmi2DoStep", "orchestration/engines/runner.py") == pytest.approx(0.3)
+    assert cumulative_time(stats, "fmpy/fmi2.py", "fmi2SetReal") == 0.0
 
 
 def test_median_of_keeps_the_median_run():
