@@ -17,15 +17,18 @@ communication step, |lambda dt| <= 0.06), and about 2.6e4 1/s for Lewis's law (F
 """
 
 import math
+from typing import Callable, Optional, Sequence
 
 import numpy as np
+
+from .laws import NNTuningLaw
 
 RATE_STEP_PRODUCT = 0.25
 DEFAULT_MAX_SUBSTEP = 1e-3
 MAX_SUBSTEPS = 1_000_000
 
 
-def rk4_step(f, z, dt):
+def rk4_step(f: Callable[[np.ndarray], np.ndarray], z: np.ndarray, dt: float) -> np.ndarray:
     """One classic RK4 step of dz/dt = f(z)."""
     k1 = f(z)
     k2 = f(z + 0.5 * dt * k1)
@@ -34,13 +37,14 @@ def rk4_step(f, z, dt):
     return z + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
 
 
-def integrate_weights(law, z, h, inputs, max_substep=DEFAULT_MAX_SUBSTEP):
+def integrate_weights(law: NNTuningLaw, z: np.ndarray, h: float, inputs: Sequence[np.ndarray],
+                      max_substep: float = DEFAULT_MAX_SUBSTEP) -> Optional[np.ndarray]:
     """Weights after a step h (s) from z, with ``inputs`` = (e, e_dot, y_d, y_d_dot, y_d_ddot) held.
 
     Returns the new weight vector, or None if it stopped being finite or would need more than
     MAX_SUBSTEPS substeps (a diverging learning law).
     """
-    def f(w):
+    def f(w: np.ndarray) -> np.ndarray:
         return law.derivative(w, *inputs)
 
     remaining = h

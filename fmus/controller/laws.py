@@ -25,13 +25,15 @@ the substeps of :func:`.integrator.integrate_weights`.
 """
 
 import math
+from typing import Optional, Tuple, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .nn import N_INPUTS, N_JOINTS, WeightLayout, sigmoid
 
 
-def _joint_vector(name, value):
+def _joint_vector(name: str, value: ArrayLike) -> np.ndarray:
     """A per-joint gain as a float 2-vector (a scalar is used for both joints), checked >= 0."""
     vec = np.broadcast_to(np.asarray(value, dtype=float), (N_JOINTS,)).copy()
     if not np.all(np.isfinite(vec)) or np.any(vec < 0.0):
@@ -39,7 +41,7 @@ def _joint_vector(name, value):
     return vec
 
 
-def _scalar_gain(name, value):
+def _scalar_gain(name: str, value: float) -> float:
     value = float(value)
     if not math.isfinite(value) or value < 0.0:
         raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
@@ -52,7 +54,8 @@ class NNTuningLaw:
     Subclasses define the training signal, the robust torque term and the leakage gain.
     """
 
-    def __init__(self, gamma_w, gamma_v, h=5, tau_max=0.0, seed=0, init_scale=0.0):
+    def __init__(self, gamma_w: float, gamma_v: float, h: int = 5, tau_max: float = 0.0, seed: int = 0,
+                 init_scale: float = 0.0) -> None:
         self.layout = WeightLayout(h)
         self.h = self.layout.h
         self.n_states = self.layout.n_states
@@ -65,7 +68,8 @@ class NNTuningLaw:
         self._x = np.ones(N_INPUTS)
         self._x_column = self._x[:, None]
 
-    def _nn_input(self, e, e_dot, y_d, y_d_dot, y_d_ddot):
+    def _nn_input(self, e: np.ndarray, e_dot: np.ndarray, y_d: np.ndarray, y_d_dot: np.ndarray,
+                  y_d_ddot: np.ndarray) -> np.ndarray:
         """x of nn.nn_input written into a buffer owned by the law (cheaper than concatenating)."""
         x = self._x
         x[1:3] = e
@@ -76,36 +80,40 @@ class NNTuningLaw:
         return x
 
     # -- hooks ---------------------------------------------------------------------------------
-    def training_signal(self, e, e_dot):
+    def training_signal(self, e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
         """The error that drives the weight tuning (e for the proposed law, r for Lewis's)."""
         raise NotImplementedError
 
-    def robust_torque(self, z, e, signal):
+    def robust_torque(self, z: np.ndarray, e: np.ndarray, signal: np.ndarray) -> np.ndarray:
         """The torque added to the network output, given the training signal."""
         raise NotImplementedError
 
-    def leakage(self, signal):
+    def leakage(self, signal: np.ndarray) -> Tuple[float, float]:
         """Leakage gains (leak_W, leak_V) of the tuning laws, given the training signal."""
         raise NotImplementedError
 
     # -- interface -----------------------------------------------------------------------------
-    def initial_state(self):
+    def initial_state(self) -> np.ndarray:
         """Initial flat weight vector (zero by default, the paper's choice; see WeightLayout)."""
         return self.layout.initial_state(self.seed, self.init_scale)
 
-    def weight_norms(self, z):
+    def weight_norms(self, z: np.ndarray) -> Tuple[float, float]:
         """(||W||_F, ||V||_F) of the weight vector z."""
         return self.layout.weight_norms(z)
 
-    def torque(self, z, e, e_dot, y_d, y_d_dot, y_d_ddot):
+    def torque(self, z: np.ndarray, e: np.ndarray, e_dot: np.ndarray, y_d: np.ndarray, y_d_dot: np.ndarray,
+               y_d_ddot: np.ndarray) -> np.ndarray:
         """Control torque tau (N.m, shape (2,)) for weights z and the current inputs."""
-        return self.torque_and_derivative(z, e, e_dot, y_d, y_d_dot, y_d_ddot, derivative=False)[0]
+        return cast(np.ndarray, self.torque_and_derivative(z, e, e_dot, y_d, y_d_dot, y_d_ddot, derivative=False)[0])
 
-    def derivative(self, z, e, e_dot, y_d, y_d_dot, y_d_ddot):
+    def derivative(self, z: np.ndarray, e: np.ndarray, e_dot: np.ndarray, y_d: np.ndarray, y_d_dot: np.ndarray,
+                   y_d_ddot: np.ndarray) -> np.ndarray:
         """Weight tuning ODE right-hand side dz/dt (shape (n_states,))."""
-        return self.torque_and_derivative(z, e, e_dot, y_d, y_d_dot, y_d_ddot, torque=False)[1]
+        return cast(np.ndarray, self.torque_and_derivative(z, e, e_dot, y_d, y_d_dot, y_d_ddot, torque=False)[1])
 
-    def torque_and_derivative(self, z, e, e_dot, y_d, y_d_dot, y_d_ddot, torque=True, derivative=True):
+    def torque_and_derivative(self, z: np.ndarray, e: np.ndarray, e_dot: np.ndarray, y_d: np.ndarray,
+                              y_d_dot: np.ndarray, y_d_ddot: np.ndarray, torque: bool = True,
+                              derivative: bool = True) -> Tuple[Optional[np.ndarray], Optional[np.ndarray]]:
         """(tau, dz/dt) evaluated together, sharing the hidden layer; an entry not asked for is None."""
         g, dz = self.network_and_derivative(z, e, e_dot, y_d, y_d_dot, y_d_ddot, derivative)
         tau = None
@@ -113,22 +121,24 @@ class NNTuningLaw:
             tau = self.limited(g + self.robust_torque(z, e, self.training_signal(e, e_dot)))
         return tau, dz
 
-    def limited(self, tau):
+    def limited(self, tau: np.ndarray) -> np.ndarray:
         """The torque after the limit |tau_i| <= tau_max (unchanged when tau_max = 0)."""
         return np.clip(tau, -self.tau_max, self.tau_max) if self.tau_max > 0.0 else tau
 
-    def switching_gains(self):
+    def switching_gains(self) -> Optional[np.ndarray]:
         """Gains k (2-vector) of a discontinuous torque term k_i sgn(e_i), or None when the torque is a
         continuous function of the inputs. An integrator of the closed loop uses them to treat the
         switching exactly (see ``ProposedLaw``)."""
         return None
 
-    def feedback_gains(self, z):
+    def feedback_gains(self, z: np.ndarray) -> Optional[Tuple[np.ndarray, np.ndarray]]:
         """(K_d, Lambda), 2-vectors, when the torque at weights z has the linear part
         K_d (e_dot + Lambda e) in the errors; None when it has no linear part in them."""
         return None
 
-    def network_and_derivative(self, z, e, e_dot, y_d, y_d_dot, y_d_ddot, derivative=True):
+    def network_and_derivative(self, z: np.ndarray, e: np.ndarray, e_dot: np.ndarray, y_d: np.ndarray,
+                               y_d_dot: np.ndarray, y_d_ddot: np.ndarray,
+                               derivative: bool = True) -> Tuple[np.ndarray, Optional[np.ndarray]]:
         """(g, dz/dt): the network output g = W^T sigma_hat(V^T x) (the torque without robust term and
         limit) and the weight tuning ODE, which is None when not asked for.
 
@@ -159,7 +169,8 @@ class NNTuningLaw:
                 dz[n_w:] -= leak_v * z[n_w:]
         return g, dz
 
-    def rate_bound(self, z, e, e_dot, y_d, y_d_dot, y_d_ddot):
+    def rate_bound(self, z: np.ndarray, e: np.ndarray, e_dot: np.ndarray, y_d: np.ndarray, y_d_dot: np.ndarray,
+                   y_d_ddot: np.ndarray) -> float:
         """Upper bound (1/s) of the spectral radius of the Jacobian d(dz/dt)/dz at z, inputs held.
 
         The sum of the norms of the Jacobian blocks, with a = V^T x, sigmoid outputs s, training
@@ -199,23 +210,24 @@ class ProposedLaw(NNTuningLaw):
     still use the unclipped error).
     """
 
-    def __init__(self, Kp=160.0, E=90.0, Q=90.0, h=5, phi=0.0, tau_max=0.0, seed=0, init_scale=0.0):
+    def __init__(self, Kp: ArrayLike = 160.0, E: float = 90.0, Q: float = 90.0, h: int = 5, phi: float = 0.0,
+                 tau_max: float = 0.0, seed: int = 0, init_scale: float = 0.0) -> None:
         super().__init__(_scalar_gain("E", E), _scalar_gain("Q", Q), h, tau_max, seed, init_scale)
         self.Kp = _joint_vector("Kp", Kp)
         self.phi = _scalar_gain("phi", phi)
 
-    def training_signal(self, e, e_dot):
+    def training_signal(self, e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
         return e
 
-    def robust_torque(self, z, e, signal):
+    def robust_torque(self, z: np.ndarray, e: np.ndarray, signal: np.ndarray) -> np.ndarray:
         if self.phi > 0.0:
             return self.Kp * np.clip(e / self.phi, -1.0, 1.0)
         return self.Kp * np.sign(e)
 
-    def switching_gains(self):
+    def switching_gains(self) -> Optional[np.ndarray]:
         return None if self.phi > 0.0 else self.Kp
 
-    def leakage(self, signal):
+    def leakage(self, signal: np.ndarray) -> Tuple[float, float]:
         return 0.0, 0.0
 
 
@@ -232,8 +244,9 @@ class LewisLaw(NNTuningLaw):
     Kv = diag(10, 10), h = 5. ``tau_max`` as in :class:`ProposedLaw`.
     """
 
-    def __init__(self, Kv=10.0, Lambda=10.0, F=1000.0, G=1000.0, kappa=1.0, Kz=0.1, Zm=1000.0, h=5,
-                 tau_max=0.0, seed=0, init_scale=0.0):
+    def __init__(self, Kv: ArrayLike = 10.0, Lambda: ArrayLike = 10.0, F: float = 1000.0, G: float = 1000.0,
+                 kappa: float = 1.0, Kz: float = 0.1, Zm: float = 1000.0, h: int = 5, tau_max: float = 0.0,
+                 seed: int = 0, init_scale: float = 0.0) -> None:
         super().__init__(_scalar_gain("F", F), _scalar_gain("G", G), h, tau_max, seed, init_scale)
         self.Kv = _joint_vector("Kv", Kv)
         self.Lambda = _joint_vector("Lambda", Lambda)
@@ -241,15 +254,15 @@ class LewisLaw(NNTuningLaw):
         self.Kz = _scalar_gain("Kz", Kz)
         self.Zm = _scalar_gain("Zm", Zm)
 
-    def training_signal(self, e, e_dot):
+    def training_signal(self, e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
         return e_dot + self.Lambda * e               # filtered error r
 
-    def robust_torque(self, z, e, signal):
+    def robust_torque(self, z: np.ndarray, e: np.ndarray, signal: np.ndarray) -> np.ndarray:
         return (self.Kv + self.Kz * (math.sqrt(z @ z) + self.Zm)) * signal     # Kv r - v
 
-    def feedback_gains(self, z):
+    def feedback_gains(self, z: np.ndarray) -> Optional[Tuple[np.ndarray, np.ndarray]]:
         return self.Kv + self.Kz * (math.sqrt(z @ z) + self.Zm), self.Lambda
 
-    def leakage(self, signal):
+    def leakage(self, signal: np.ndarray) -> Tuple[float, float]:
         norm_r = math.sqrt(signal @ signal)
         return self.kappa * self.gamma_w * norm_r, self.kappa * self.gamma_v * norm_r

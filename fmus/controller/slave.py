@@ -7,12 +7,14 @@ controller's continuous states; ``fmi2DoStep`` integrates their tuning ODE over 
 inputs held at the values set before the call (see :mod:`.integrator`).
 """
 
+from typing import Any, Dict, Optional, Tuple
+
 import numpy as np
 from pythonfmu.enums import Fmi2Status
 
 from ..base import FlexarmSlave
 from .integrator import DEFAULT_MAX_SUBSTEP, integrate_weights
-from .laws import LewisLaw, ProposedLaw
+from .laws import LewisLaw, NNTuningLaw, ProposedLaw
 
 _INPUTS = ("y", "y_dot", "y_d", "y_d_dot", "y_d_ddot")
 
@@ -23,7 +25,7 @@ class _NNControllerSlave(FlexarmSlave):
 
     default_experiment = dict(start_time=0.0, stop_time=20.0, step_size=1e-3)
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.declare("y", "input", shape=(2,), unit="rad", start=0.0,
                      description="Redefined tip angle y = theta + alpha d / l of link {i} (measured)")
@@ -56,21 +58,22 @@ class _NNControllerSlave(FlexarmSlave):
                      description="Frobenius norm of the hidden-to-output weights W")
         self.declare("V_norm", "output", unit="1",
                      description="Frobenius norm of the input-to-hidden weights V")
-        self.law = None
-        self.weights = None
-        self._torque_key = self._torque = None
+        self.law: Optional[NNTuningLaw] = None
+        self.weights: Optional[np.ndarray] = None
+        self._torque_key: Optional[bytes] = None
+        self._torque: Optional[np.ndarray] = None
 
-    def declare_gains(self):
+    def declare_gains(self) -> None:
         """Declare the controller's gain parameters."""
         raise NotImplementedError
 
-    def make_law(self):
+    def make_law(self) -> NNTuningLaw:
         """The tuning law built from the current parameter values (ValueError if they are invalid)."""
         raise NotImplementedError
 
-    def _law_and_weights(self):
+    def _law_and_weights(self) -> Tuple[NNTuningLaw, np.ndarray]:
         """The law and weights in use; before initialization, those the current parameters give."""
-        if self.law is not None:
+        if self.law is not None and self.weights is not None:
             return self.law, self.weights
         try:
             law = self.make_law()
@@ -78,45 +81,48 @@ class _NNControllerSlave(FlexarmSlave):
             self.reject(f"{type(self).__name__}: {error}")
         return law, law.initial_state()
 
-    def _controller_inputs(self):
+    def _controller_inputs(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(e, e_dot, y_d, y_d_dot, y_d_ddot) from the current inputs (eq. 6, 7)."""
         return (self.y_d - self.y, self.y_d_dot - self.y_dot, self.y_d.copy(), self.y_d_dot.copy(),
                 self.y_d_ddot.copy())
 
-    def _torque_at(self, index):
+    def _torque_at(self, index: Tuple[int, ...]) -> float:
         """Element of the torque for the current inputs and weights. Both elements are computed at
         once and kept until an input or the weights change (a host reads them one by one)."""
         law, weights = self._law_and_weights()
         if self.law is None:                 # before initialization the parameters may still change
             return law.torque(weights, *self._controller_inputs())[index]
         key = np.concatenate((self.y, self.y_dot, self.y_d, self.y_d_dot, self.y_d_ddot, weights)).tobytes()
-        if key != self._torque_key:
-            self._torque_key, self._torque = key, law.torque(weights, *self._controller_inputs())
-        return self._torque[index]
+        torque = self._torque
+        if key != self._torque_key or torque is None:
+            torque = law.torque(weights, *self._controller_inputs())
+            self._torque_key, self._torque = key, torque
+        return torque[index]
 
-    def _error_at(self, index):
+    def _error_at(self, index: Tuple[int, ...]) -> float:
         return self.y_d[index] - self.y[index]
 
-    def on_initialize(self):
+    def on_initialize(self) -> None:
         self.law = self._torque_key = None  # built afresh: on_initialize runs again when parameters change
         self.law, self.weights = self._law_and_weights()
         self.W_norm, self.V_norm = self.law.weight_norms(self.weights)
 
-    def advance(self, t, h):
-        weights = integrate_weights(self.law, self.weights, h, self._controller_inputs(), self.max_substep)
-        if weights is None:
+    def advance(self, t: float, h: float) -> bool:
+        law, weights = self._law_and_weights()
+        stepped = integrate_weights(law, weights, h, self._controller_inputs(), self.max_substep)
+        if stepped is None:
             self.log(f"{type(self).__name__}: the NN weights diverged in the step from t = {t!r} s "
                      f"(step discarded, weights kept at t = {t!r} s)", Fmi2Status.discard)
             return False
-        self.weights = weights
-        self.W_norm, self.V_norm = self.law.weight_norms(weights)
+        self.weights = stepped
+        self.W_norm, self.V_norm = law.weight_norms(stepped)
         return True
 
     # ---- FMU state: the weight vector (the law holds nothing but the parameters) -----------------------
-    def internal_state(self):
+    def internal_state(self) -> Dict[str, Any]:
         return {} if self.law is None else dict(weights=self.weights)
 
-    def restore_internal_state(self, state):
+    def restore_internal_state(self, state: Dict[str, Any]) -> None:
         self.law = self._torque_key = None
         if state:
             self.law, _ = self._law_and_weights()
@@ -130,7 +136,7 @@ class NNTipController(_NNControllerSlave):
                    "(Tang, Sun, Sun, Hu, IJCAS 2006, eq. 8-10): tau = W^T sigma(V^T x) + Kp sgn(e), "
                    "x = [1, e, e_dot, y_d, y_d_dot, y_d_ddot]")
 
-    def declare_gains(self):
+    def declare_gains(self) -> None:
         self.declare("Kp", "parameter", shape=(2,), unit="N.m", start=160.0, min=0.0,
                      description="Robust gain Kp of joint {i}, R = Kp sgn(e) (eq. 8; paper: 160)")
         self.declare("E", "parameter", unit="1", start=90.0, min=0.0,
@@ -141,7 +147,7 @@ class NNTipController(_NNControllerSlave):
                      description="Boundary layer: sgn(e) is replaced by sat(e / phi) when phi > 0; "
                                  "0 keeps the paper's sgn")
 
-    def make_law(self):
+    def make_law(self) -> NNTuningLaw:
         return ProposedLaw(Kp=self.Kp, E=self.E, Q=self.Q, h=self.h, phi=self.phi, tau_max=self.tau_max,
                            seed=self.seed, init_scale=self.init_scale)
 
@@ -153,7 +159,7 @@ class LewisNNController(_NNControllerSlave):
                    "(Tang, Sun, Sun, Hu, IJCAS 2006, eq. 11): tau = W^T sigma(V^T x) + Kv r - v, "
                    "r = e_dot + Lambda e")
 
-    def declare_gains(self):
+    def declare_gains(self) -> None:
         self.declare("Kv", "parameter", shape=(2,), unit="N.m.s/rad", start=10.0, min=0.0,
                      description="Gain Kv of the filtered error at joint {i} (eq. 11; paper: 10)")
         self.declare("Lambda", "parameter", shape=(2,), unit="1/s", start=10.0, min=0.0,
@@ -169,6 +175,6 @@ class LewisNNController(_NNControllerSlave):
         self.declare("Zm", "parameter", unit="1", start=1000.0, min=0.0,
                      description="Bound Zm of the ideal weights in the robust term (paper: 1000)")
 
-    def make_law(self):
+    def make_law(self) -> NNTuningLaw:
         return LewisLaw(Kv=self.Kv, Lambda=self.Lambda, F=self.F, G=self.G, kappa=self.kappa, Kz=self.Kz,
                         Zm=self.Zm, h=self.h, tau_max=self.tau_max, seed=self.seed, init_scale=self.init_scale)

@@ -12,16 +12,20 @@ from the clamped-mass eigenproblem (``modes``). The output of the paper is the r
 The model assumes small deflections (linear beam theory, no centrifugal stiffening); ``deflection_ratio``
 |d_i| / l_i measures how far a state is from that assumption.
 """
-from dataclasses import dataclass, field, fields, replace
 import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from . import arm_terms
-from . import native_library
+from . import arm_terms, native_library
 from .modes import clamped_mass_modes
 
 MAX_MODES = 4
+
+#: A per-joint quantity (torques): a numpy array or a sequence of floats.
+JointVector = Union[np.ndarray, Sequence[float]]
 
 
 @dataclass(frozen=True)
@@ -42,7 +46,7 @@ class ArmParameters:
     joint_friction: tuple = (0.0, 0.0)  # viscous joint friction, N m s / rad
     N: tuple = (2, 2)             # assumed modes per link, 1..4
 
-    def validate(self):
+    def validate(self) -> None:
         """Raise ValueError naming the first out-of-range parameter."""
         for f in fields(self):
             value = getattr(self, f.name)
@@ -78,7 +82,7 @@ class ArmOutputs:
 class ArmModel:
     """The arm for one parameter set: modes solved once, then M, C qdot, K, D and the state derivative."""
 
-    def __init__(self, params: ArmParameters = ArmParameters()):
+    def __init__(self, params: ArmParameters = ArmParameters()) -> None:
         params.validate()
         self.params = p = params
         n1, n2 = (int(n) for n in p.N)
@@ -105,7 +109,7 @@ class ArmModel:
         self._tip = [md.tip for md in self.modes]
         self._tip_slope = self.modes[0].tip_slope
 
-    def _terms_parameters(self):
+    def _terms_parameters(self) -> Dict[str, float]:
         p = self.params
         values = dict(m_h2=p.m_h[1], J_h1=p.J_h[0], J_h2=p.J_h[1], J_s2=p.J_s2, m_p=p.m_p, J_p=p.J_p)
         for i, md in enumerate(self.modes, start=1):
@@ -119,11 +123,11 @@ class ArmModel:
         return values
 
     @property
-    def frequencies_hz(self):
+    def frequencies_hz(self) -> List[np.ndarray]:
         """Clamped-mass natural frequencies, one array per link."""
         return [md.frequency_hz for md in self.modes]
 
-    def mass_and_bias(self, q, qd):
+    def mass_and_bias(self, q: ArrayLike, qd: ArrayLike) -> Tuple[np.ndarray, np.ndarray]:
         """(M(q), C(q, qdot) qdot) in one evaluation."""
         M, h = np.empty((self.n_q, self.n_q)), np.empty(self.n_q)
         q, qd = native_library.as_c_array(q), native_library.as_c_array(qd)
@@ -135,17 +139,17 @@ class ArmModel:
             lib.flexarm_mass_and_bias(*self.n_modes, ptr(q), ptr(qd), ptr(self._p_array), ptr(M), ptr(h))
         return M, h
 
-    def mass_matrix(self, q):
+    def mass_matrix(self, q: ArrayLike) -> np.ndarray:
         """M(q), symmetric positive definite."""
         return self.mass_and_bias(q, np.zeros(self.n_q))[0]
 
-    def coriolis_matrix(self, q, qd):
+    def coriolis_matrix(self, q: ArrayLike, qd: ArrayLike) -> np.ndarray:
         """C(q, qdot) in Christoffel form (Mdot - 2C skew-symmetric)."""
         C = np.empty((self.n_q, self.n_q))
         self._coriolis_matrix(np.asarray(q, float), np.asarray(qd, float), self.terms_parameters, C)
         return C
 
-    def acceleration(self, q, qd, tau):
+    def acceleration(self, q: np.ndarray, qd: np.ndarray, tau: JointVector) -> np.ndarray:
         """qddot = M^-1 (B tau - C qdot - D qdot - K q)."""
         M, h = self.mass_and_bias(q, qd)
         rhs = -h - self._d * qd - self._k * q
@@ -153,18 +157,19 @@ class ArmModel:
         rhs[1] += tau[1]
         return np.linalg.solve(M, rhs)
 
-    def derivative(self, x, tau):
+    def derivative(self, x: np.ndarray, tau: JointVector) -> np.ndarray:
         """dx/dt of the state x = [q, qdot] under the joint torques tau."""
         n = self.n_q
         return np.concatenate([x[n:], self.acceleration(x[:n], x[n:], tau)])
 
-    def energy(self, x):
+    def energy(self, x: np.ndarray) -> float:
         """Kinetic plus elastic energy, J."""
         n = self.n_q
         q, qd = x[:n], x[n:]
         return 0.5 * qd @ self.mass_matrix(q) @ qd + 0.5 * q @ (self._k * q)
 
-    def initial_state(self, theta=(0.0, 0.0), theta_dot=(0.0, 0.0), delta=None, delta_dot=None):
+    def initial_state(self, theta: ArrayLike = (0.0, 0.0), theta_dot: ArrayLike = (0.0, 0.0),
+                      delta: Optional[ArrayLike] = None, delta_dot: Optional[ArrayLike] = None) -> np.ndarray:
         """State vector from joint angles/rates and (2, MAX_MODES) modal arrays (zero by default)."""
         x = np.zeros(2 * self.n_q)
         x[0:2], x[self.n_q:self.n_q + 2] = theta, theta_dot
@@ -174,14 +179,14 @@ class ArmModel:
                     x[offset + sl.start:offset + sl.stop] = np.asarray(values)[i, :self.n_modes[i]]
         return x
 
-    def tip_deflections(self, x):
+    def tip_deflections(self, x: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """(d, d_dot): tip deflection of each link and its rate."""
         n = self.n_q
         d = np.array([self._tip[i] @ x[sl] for i, sl in enumerate(self._mode_slices)])
         d_dot = np.array([self._tip[i] @ x[n + sl.start:n + sl.stop] for i, sl in enumerate(self._mode_slices)])
         return d, d_dot
 
-    def outputs(self, x, alpha=1.0):
+    def outputs(self, x: np.ndarray, alpha: float = 1.0) -> ArmOutputs:
         """Everything the plant reports for state x (section 3's redefined output with ``alpha``)."""
         n = self.n_q
         p = self.params
@@ -203,7 +208,7 @@ class ArmModel:
             tip_x=tip_x, tip_y=tip_y, deflection_ratio=np.abs(d) / length,
         )
 
-    def divergence(self, x, divergence_ratio):
+    def divergence(self, x: np.ndarray, divergence_ratio: float) -> Optional[str]:
         """Why state x has left the sane range of the model, or None.
 
         The range: a finite state whose tip deflection ratios |d_i| / l_i stay at or below

@@ -26,10 +26,15 @@ The step loop runs as C (``native/integrator.c``, loaded by ``native_library``) 
 available; ``advance`` below is its plain-Python twin, written with the same scalar loops.
 """
 import math
+from typing import Callable, Sequence
 
 import numpy as np
 
 from . import native_library
+from .arm_model import ArmModel, JointVector
+
+#: ``terms(q, qd, p, M, h)``: fills M(q) and h = C(q, qd) qd (a generated ``mass_and_bias``).
+Terms = Callable[[np.ndarray, np.ndarray, Sequence[float], np.ndarray, np.ndarray], None]
 
 # ROS34PW2 in the classical form (I - gamma h J) k_i = h f(y + sum_j A_ij k_j) + h J sum_j G_ij k_j
 GAMMA = 4.3586652150845900e-01
@@ -55,7 +60,7 @@ class StepFailure(RuntimeError):
     """The integrator could not meet its tolerance (step size underflow or non-finite state)."""
 
 
-def cholesky_solve(S, b, out):
+def cholesky_solve(S: np.ndarray, b: np.ndarray, out: np.ndarray) -> bool:
     """Solve S out = b for symmetric positive definite S (overwritten by its Cholesky factor)."""
     n = S.shape[0]
     for j in range(n):
@@ -84,7 +89,8 @@ def cholesky_solve(S, b, out):
     return True
 
 
-def generalised_force(q, v, tau, k, dmp, p, terms, M, F):
+def generalised_force(q: np.ndarray, v: np.ndarray, tau: np.ndarray, k: np.ndarray, dmp: np.ndarray,
+                      p: Sequence[float], terms: Terms, M: np.ndarray, F: np.ndarray) -> None:
     """Fill M with M(q) and F with B tau - C(q, v) v - D v - K q."""
     terms(q, v, p, M, F)
     for i in range(q.shape[0]):
@@ -93,7 +99,8 @@ def generalised_force(q, v, tau, k, dmp, p, terms, M, F):
     F[1] += tau[1]
 
 
-def advance(x, tau, duration, control, rtol, atol, k, dmp, p, terms):
+def advance(x: np.ndarray, tau: np.ndarray, duration: float, control: np.ndarray, rtol: float, atol: float,
+            k: np.ndarray, dmp: np.ndarray, p: Sequence[float], terms: Terms) -> int:
     """Integrate x (2n: q then qdot) over ``duration`` with torque ``tau`` held; return the status.
 
     ``x`` is updated in place only on success; ``control`` = [h, h_min, accepted steps, rejected steps]
@@ -185,7 +192,8 @@ def advance(x, tau, duration, control, rtol, atol, k, dmp, p, terms):
 class Ros34pw2Integrator:
     """Adaptive ROS34PW2 integration of ``model`` (an ``ArmModel``) with the torque held over each call."""
 
-    def __init__(self, model, rtol=1e-4, atol=1e-7, h_initial=1e-4, h_min=1e-12):
+    def __init__(self, model: ArmModel, rtol: float = 1e-4, atol: float = 1e-7, h_initial: float = 1e-4,
+                 h_min: float = 1e-12) -> None:
         self.model = model
         self.rtol, self.atol = rtol, atol
         self.control = np.array([h_initial, h_min, 0.0, 0.0])  # carried between calls (FMU state)
@@ -201,16 +209,16 @@ class Ros34pw2Integrator:
                                  ptr(self._p))
 
     @property
-    def steps(self):
+    def steps(self) -> int:
         """Accepted internal steps so far."""
         return int(self.control[STEPS])
 
     @property
-    def rejected(self):
+    def rejected(self) -> int:
         """Rejected internal steps so far."""
         return int(self.control[REJECTED])
 
-    def advance(self, x, tau, duration):
+    def advance(self, x: np.ndarray, tau: JointVector, duration: float) -> np.ndarray:
         """The state after ``duration`` seconds from x with torque ``tau`` held (x is not modified)."""
         self._x[:] = x
         self._tau[0], self._tau[1] = tau[0], tau[1]

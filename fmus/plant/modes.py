@@ -21,10 +21,12 @@ equals the link mass m = rho l, so the modal stiffness is K_j = m omega_j^2. Wit
 dimensionless and the modal coordinate delta (tip deflection d = sum phi_j(l) delta_j) is in metres.
 Signs are fixed so that phi_j(l) > 0.
 """
-from dataclasses import dataclass
 import math
+from dataclasses import dataclass
+from typing import Any, Callable, List
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 _QUADRATURE_POINTS = 96
 
@@ -49,13 +51,13 @@ class LinkModes:
     tip_slope: np.ndarray
     stiffness: np.ndarray  # modal stiffness m omega^2, N/m
 
-    def shape(self, x, derivative=0):
+    def shape(self, x: ArrayLike, derivative: int = 0) -> np.ndarray:
         """phi_j^(derivative)(x) for every mode, shape (n, len(x))."""
         return np.array([_shape(b, a, bb, np.asarray(x, float), derivative)
                          for b, (a, bb) in zip(self.beta, self.coefficients)])
 
 
-def _shape(b, A, B, x, k):
+def _shape(b: float, A: float, B: float, x: Any, k: int) -> Any:
     """k-th x-derivative of A (cos bx - cosh bx) + B (sin bx - sinh bx)."""
     bx = b * x
     trig = [np.cos(bx), -np.sin(bx), -np.cos(bx), np.sin(bx)]
@@ -65,7 +67,7 @@ def _shape(b, A, B, x, k):
     return b ** k * (A * c + B * s)
 
 
-def _boundary_matrix(b, length, rho, EI, M_L, J_L):
+def _boundary_matrix(b: float, length: float, rho: float, EI: float, M_L: float, J_L: float) -> np.ndarray:
     """Tip moment and shear balance (rows) for the unit shapes A = 1 and B = 1 (columns)."""
     omega2_over_EI = b ** 4 / rho
     cols = []
@@ -75,19 +77,20 @@ def _boundary_matrix(b, length, rho, EI, M_L, J_L):
     return np.array(cols).T
 
 
-def _frequency_function(b, length, rho, EI, M_L, J_L):
+def _frequency_function(b: float, length: float, rho: float, EI: float, M_L: float, J_L: float) -> float:
     """Determinant of the tip boundary conditions, scaled by cosh(bl)^2 to stay O(1)."""
     return np.linalg.det(_boundary_matrix(b, length, rho, EI, M_L, J_L)) / math.cosh(b * length) ** 2 / b ** 5
 
 
-def clamped_mass_modes(n_modes, length, rho, EI, M_L=0.0, J_L=0.0):
+def clamped_mass_modes(n_modes: int, length: float, rho: float, EI: float, M_L: float = 0.0,
+                       J_L: float = 0.0) -> LinkModes:
     """Solve the clamped-mass eigenproblem of one link and return its first ``n_modes`` modes."""
     if n_modes < 1:
         raise ValueError(f"n_modes must be >= 1, got {n_modes}")
-    def f(b):
+    def f(b: float) -> float:
         with np.errstate(all="ignore"):
             return _frequency_function(b, length, rho, EI, M_L, J_L)
-    roots = []
+    roots: List[float] = []
     # The clamped-free roots are near (2k-1) pi / 2 / l; a tip load only lowers them, so a scan from
     # a small beta with a step well below pi / l brackets every root in order.
     grid = np.linspace(1e-3 / length, (n_modes + 1) * math.pi / length, 32 * (n_modes + 1))
@@ -107,12 +110,12 @@ def clamped_mass_modes(n_modes, length, rho, EI, M_L=0.0, J_L=0.0):
     nodes, weights = np.polynomial.legendre.leggauss(_QUADRATURE_POINTS)
     x = 0.5 * length * (nodes + 1.0)
     w = 0.5 * length * weights
-    coefficients = []
+    null_vectors = []
     for b in beta:
         # null vector of the boundary matrix: (A, B) orthogonal to its first row
         row = _boundary_matrix(b, length, rho, EI, M_L, J_L)[0]
-        coefficients.append(np.array([row[1], -row[0]]) / math.hypot(row[0], row[1]))
-    coefficients = np.array(coefficients)
+        null_vectors.append(np.array([row[1], -row[0]]) / math.hypot(row[0], row[1]))
+    coefficients = np.array(null_vectors)
     link_mass = rho * length
     for c, b in zip(coefficients, beta):
         phi = _shape(b, c[0], c[1], x, 0)
@@ -134,7 +137,7 @@ def clamped_mass_modes(n_modes, length, rho, EI, M_L=0.0, J_L=0.0):
     return modes
 
 
-def _bisect(f, a, b, tol=1e-14):
+def _bisect(f: Callable[[float], float], a: float, b: float, tol: float = 1e-14) -> float:
     fa = f(a)
     for _ in range(200):
         mid = 0.5 * (a + b)

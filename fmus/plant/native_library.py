@@ -17,8 +17,10 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any, Optional, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..c_compiler import find_c_compiler
 
@@ -27,11 +29,11 @@ SOURCES = ("arm_terms.c", "integrator.c")
 LIBRARY_NAME = "libflexarm_plant" + (".dll" if sys.platform == "win32" else ".dylib" if sys.platform == "darwin" else ".so")
 
 _double_p = ctypes.POINTER(ctypes.c_double)
-_library = None
+_library: Optional[ctypes.CDLL] = None
 _looked_up = False
 
 
-def source_hash():
+def source_hash() -> str:
     """Hash of the C sources and header, naming the cached library."""
     digest = hashlib.sha256()
     for name in (*SOURCES, "arm_terms.h"):
@@ -39,7 +41,7 @@ def source_hash():
     return digest.hexdigest()[:16]
 
 
-def compile_library(target):
+def compile_library(target: Union[str, Path]) -> Optional[Path]:
     """Compile the library to ``target`` with the system C compiler; return target, or None without one."""
     compiler = find_c_compiler()
     if compiler is None:
@@ -57,7 +59,7 @@ def compile_library(target):
     return target
 
 
-def cached_library():
+def cached_library() -> Optional[Path]:
     """Path of the library compiled from the current sources (compiling it once if needed), or None."""
     home_cache = Path.home() / ".cache" / "flexarm-cosim"
     caches = [Path(os.environ["FLEXARM_CACHE_DIR"])] if os.environ.get("FLEXARM_CACHE_DIR") else \
@@ -75,7 +77,7 @@ def cached_library():
     return None
 
 
-def library():
+def library() -> Optional[ctypes.CDLL]:
     """The loaded ctypes library, or None when only the Python twins are available."""
     global _library, _looked_up
     if not _looked_up:
@@ -94,11 +96,11 @@ def library():
     return _library
 
 
-def pointer(array):
+def pointer(array: np.ndarray) -> Any:
     """ctypes pointer to the data of a C-contiguous float64 array."""
     return array.ctypes.data_as(_double_p)
 
 
-def as_c_array(values):
+def as_c_array(values: ArrayLike) -> np.ndarray:
     """A C-contiguous float64 copy of ``values``."""
     return np.ascontiguousarray(values, dtype=np.float64)

@@ -5,11 +5,13 @@ integration over each communication step with the torque held). The outputs depe
 never directly on the torque input, so a master can close a loop through this FMU without an algebraic
 loop.
 """
+from typing import Any, Dict, Optional, Tuple
+
 import numpy as np
 from pythonfmu.enums import Fmi2Status
 
 from ..base import FlexarmSlave
-from .arm_model import MAX_MODES, ArmModel, ArmParameters
+from .arm_model import MAX_MODES, ArmModel, ArmOutputs, ArmParameters
 from .integrator import Ros34pw2Integrator, StepFailure
 
 _DEFAULTS = ArmParameters()
@@ -32,7 +34,7 @@ class FlexibleArm(FlexarmSlave):
                    "structural damping D = c sqrt(K); output y = theta + alpha d / l")
     default_experiment = dict(start_time=0.0, stop_time=20.0, step_size=1e-3)
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         declare = self.declare
         for name, unit, text in _PER_LINK:
@@ -81,17 +83,17 @@ class FlexibleArm(FlexarmSlave):
         declare("deflection_ratio", "output", shape=(2,), unit="1", description="|d| / l of link {i}")
         declare("energy", "output", unit="J", getter=self._energy_at,
                 description="Kinetic plus elastic energy of the arm")
-        self.model = None
-        self.integrator = None
-        self.x = None
-        self._energy = None      # of the state x, computed when first read
+        self.model: Optional[ArmModel] = None
+        self.integrator: Optional[Ros34pw2Integrator] = None
+        self.x: Optional[np.ndarray] = None
+        self._energy: Optional[float] = None      # of the state x, computed when first read
 
-    def _parameters(self):
+    def _parameters(self) -> ArmParameters:
         values = {name: tuple(float(v) for v in getattr(self, name)) for name, _, _ in _PER_LINK}
         return ArmParameters(m_p=self.m_p, J_p=self.J_p, J_s2=self.J_s2, damping=self.damping,
                              N=tuple(int(n) for n in self.N), **values)
 
-    def _make_model(self):
+    def _make_model(self) -> Tuple[ArmModel, Ros34pw2Integrator]:
         """The arm model and a fresh integrator for the current parameter values; the model takes about
         0.1 s to build and is kept while the parameters stay the same."""
         parameters = self._parameters()
@@ -101,27 +103,35 @@ class FlexibleArm(FlexarmSlave):
             except ValueError as error:
                 self.reject(f"invalid plant parameters: {error}")
         self.integrator = Ros34pw2Integrator(self.model, rtol=self.rtol, atol=self.atol)
+        return self.model, self.integrator
 
-    def on_initialize(self):
-        self._make_model()
-        self.x = self.model.initial_state(self.theta0, self.theta_dot0, self.delta0, self.delta_dot0)
+    def _running(self) -> Tuple[ArmModel, Ros34pw2Integrator, np.ndarray]:
+        """The model, integrator and state once `on_initialize` (or a restored state) made them."""
+        assert self.model is not None and self.integrator is not None and self.x is not None, \
+            "the plant steps only after initialization"
+        return self.model, self.integrator, self.x
+
+    def on_initialize(self) -> None:
+        model, _ = self._make_model()
+        self.x = model.initial_state(self.theta0, self.theta_dot0, self.delta0, self.delta_dot0)
         self.f = np.zeros((2, MAX_MODES))
-        for i, freq in enumerate(self.model.frequencies_hz):
+        for i, freq in enumerate(model.frequencies_hz):
             self.f[i, :len(freq)] = freq
-        self._publish(self.model.outputs(self.x, self.alpha))
+        self._publish(model.outputs(self.x, self.alpha))
 
-    def advance(self, t, h):
+    def advance(self, t: float, h: float) -> bool:
+        model, integrator, x = self._running()
         try:
-            x = self.integrator.advance(self.x, self.tau, h)
+            x = integrator.advance(x, self.tau, h)
         except StepFailure as failure:
             self.log(f"integration failed in [{t:.6g}, {t + h:.6g}] s: {failure}; state kept at t = {t:.6g} s",
                      Fmi2Status.discard)
             return False
-        reason = self.model.divergence(x, self.divergence_ratio)
+        reason = model.divergence(x, self.divergence_ratio)
         if reason is not None:
             self.log(f"diverged at t = {t + h:.6g} s: {reason}; state kept at t = {t:.6g} s", Fmi2Status.discard)
             return False
-        out = self.model.outputs(x, self.alpha)
+        out = model.outputs(x, self.alpha)
         ratio = out.deflection_ratio
         self.x = x
         self._publish(out)
@@ -132,12 +142,12 @@ class FlexibleArm(FlexarmSlave):
                            "small-deflection model is no longer valid")
         return True
 
-    def _energy_at(self, index):
-        if self._energy is None and self.model is not None:
+    def _energy_at(self, index: Tuple[int, ...]) -> float:
+        if self._energy is None and self.model is not None and self.x is not None:
             self._energy = self.model.energy(self.x)
         return self._energy or 0.0
 
-    def _publish(self, out):
+    def _publish(self, out: ArmOutputs) -> None:
         """Copy the outputs of a state (``out`` = model.outputs(x)) into the FMU variables."""
         self._energy = None
         self.theta, self.theta_dot = out.theta, out.theta_dot
@@ -147,16 +157,16 @@ class FlexibleArm(FlexarmSlave):
         self.deflection_ratio = out.deflection_ratio
 
     # ---- FMU state: the state vector and the integrator's control vector (carried step size, counters) --
-    def internal_state(self):
+    def internal_state(self) -> Dict[str, Any]:
         if self.integrator is None:
             return {}
         return dict(x=self.x, control=self.integrator.control)
 
-    def restore_internal_state(self, state):
+    def restore_internal_state(self, state: Dict[str, Any]) -> None:
         if not state:
             self.integrator = self.x = self._energy = None
             return
-        self._make_model()
+        _, integrator = self._make_model()
         self.x = np.array(state["x"], dtype=float)
         self._energy = None
-        self.integrator.control[:] = state["control"]    # in place: the C library holds its address
+        integrator.control[:] = state["control"]    # in place: the C library holds its address

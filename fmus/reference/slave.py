@@ -1,6 +1,7 @@
 """Co-simulation slave of the desired tip trajectory (section 5 of the paper and other profiles)."""
 
 import math
+from typing import Any, Dict, Optional
 
 from ..base import STEPPING, TERMINATED, FlexarmSlave
 from .trajectory import PAPER_T_SWITCH, PROFILE_NAMES, Trajectory
@@ -22,7 +23,7 @@ class TipTrajectory(FlexarmSlave):
                    "quintic profile")
     default_experiment = dict(start_time=0.0, stop_time=20.0, step_size=1e-3)
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         names = ", ".join(f"{number} {name}" for number, name in sorted(PROFILE_NAMES.items()))
         self.declare("profile", "parameter", kind=int, start=0, min=min(PROFILE_NAMES), max=max(PROFILE_NAMES),
@@ -42,22 +43,23 @@ class TipTrajectory(FlexarmSlave):
                      description="Desired tip angular rate of link {i}")
         self.declare("y_d_ddot", "output", shape=(2,), unit="rad/s2",
                      description="Desired tip angular acceleration of link {i}")
-        self.trajectory = None
+        self.trajectory: Optional[Trajectory] = None
 
-    def _update_outputs(self, t):
+    def _update_outputs(self, t: float) -> None:
+        assert self.trajectory is not None, "on_initialize makes the trajectory"
         self.y_d, self.y_d_dot, self.y_d_ddot = self.trajectory.evaluate(t)
 
-    def _make_trajectory(self):
+    def _make_trajectory(self) -> Trajectory:
         return Trajectory(self.profile, self.t_switch, self.amplitude, self.frequency, self.phase)
 
-    def on_initialize(self):
+    def on_initialize(self) -> None:
         self.trajectory = self._make_trajectory()
         self._update_outputs(self.time)
 
-    def advance(self, t, h):
+    def advance(self, t: float, h: float) -> bool:
         self._update_outputs(t + h)
         return True
 
     # ---- FMU state: nothing beyond the time and the variables; the trajectory follows the parameters --
-    def restore_internal_state(self, state):
+    def restore_internal_state(self, state: Dict[str, Any]) -> None:
         self.trajectory = self._make_trajectory() if self.state in (STEPPING, TERMINATED) else None

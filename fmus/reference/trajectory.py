@@ -16,8 +16,10 @@ Every function accepts a scalar time or an array of times; results have shape (2
 """
 
 import math
+from typing import Tuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 PAPER, STEP, SINUSOID, QUINTIC = 0, 1, 2, 3
 PROFILE_NAMES = {PAPER: "paper", STEP: "step", SINUSOID: "sinusoid", QUINTIC: "quintic"}
@@ -27,8 +29,9 @@ PAPER_T_SWITCH = 3.0 * math.pi / 2.0
 class Trajectory:
     """Desired trajectory of the two tip angles (see the module docstring for the profiles)."""
 
-    def __init__(self, profile=PAPER, t_switch=PAPER_T_SWITCH, amplitude=(1.0, 1.0),
-                 frequency=(0.5 / math.pi, 0.5 / math.pi), phase=(0.0, 0.5 * math.pi)):
+    def __init__(self, profile: int = PAPER, t_switch: float = PAPER_T_SWITCH, amplitude: ArrayLike = (1.0, 1.0),
+                 frequency: ArrayLike = (0.5 / math.pi, 0.5 / math.pi), phase: ArrayLike = (0.0, 0.5 * math.pi)
+                 ) -> None:
         if profile not in PROFILE_NAMES:
             raise ValueError(f"profile must be one of {sorted(PROFILE_NAMES)}, got {profile!r}")
         if not (math.isfinite(t_switch) and t_switch > 0.0):
@@ -43,7 +46,7 @@ class Trajectory:
             self.frequency = np.full(2, 0.5 / math.pi)
             self.phase = np.array([0.0, 0.5 * math.pi])
 
-    def evaluate(self, t):
+    def evaluate(self, t: ArrayLike) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(y_d, y_d_dot, y_d_ddot) at time(s) t, in rad, rad/s, rad/s^2."""
         t = np.asarray(t, dtype=float)
         amp = self.amplitude.reshape((2,) + (1,) * t.ndim)

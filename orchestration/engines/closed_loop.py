@@ -29,11 +29,11 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from flexarm.fmus.base import FmuInputError
+from flexarm.fmus.base import FlexarmSlave, FmuInputError
 from flexarm.orchestration.cosim.recorder import variable_name
 from flexarm.orchestration.cosim.system import VariableRef
 from flexarm.orchestration.engines.scenarios import (
@@ -78,7 +78,7 @@ def _parse(text: str, kind: type, ref: VariableRef):
         raise ConfigurationError(f"bad value for {ref}: '{text}' is not a {kind.__name__}") from None
 
 
-def configured_slaves(scenario: Scenario, start_time: float = 0.0) -> Dict[str, object]:
+def configured_slaves(scenario: Scenario, start_time: float = 0.0) -> Dict[str, FlexarmSlave]:
     """The scenario's three instances as initialized slave objects, by instance name.
 
     Raises ConfigurationError for an unknown variable, a value a slave rejects, or a failed
@@ -153,7 +153,7 @@ def output_matrix(model, alpha: float) -> np.ndarray:
 class ClosedLoop:
     """Right-hand side, switching functions and recorded outputs of the loop of Fig. 1."""
 
-    def __init__(self, slaves: Mapping[str, object]):
+    def __init__(self, slaves: Mapping[str, FlexarmSlave]):
         plant, controller, trajectory = slaves[PLANT], slaves[CONTROLLER], slaves[TRAJECTORY]
         self.slaves = slaves
         self.model = plant.model
@@ -172,7 +172,7 @@ class ClosedLoop:
         self._columns = np.zeros((n, 1 + N_JOINTS))        # [f, B] of eq. 1, B = [I_2; 0]
         self._columns[:N_JOINTS, 1:] = np.eye(N_JOINTS)
         self._damping, self._stiffness = np.diag(self.model.D).copy(), np.diag(self.model.K).copy()
-        self._desired_at = (None, None)
+        self._desired_at: Tuple[Optional[float], Any] = (None, None)
         #: When set, the trajectory is evaluated at times >= left_limit as at its left limit there
         #: (the segment of an integration that ends where the trajectory's derivatives jump).
         self.left_limit: Optional[float] = None
@@ -330,10 +330,10 @@ class ClosedLoop:
         signals: List[Tuple[int, str, str, Tuple[int, ...]]] = []      # (column, instance, base, index)
         for k, column in enumerate(columns):
             instance, _, name = column.partition(".")
-            slave = self.slaves.get(instance)
             try:
+                slave = self.slaves[instance]
                 vr = slave.value_reference(variable_name(name))
-            except (AttributeError, KeyError):
+            except KeyError:
                 raise ConfigurationError(f"the monolithic engine cannot record {column}") from None
             spec = slave.scalar_variables[vr]
             if spec.causality in ("parameter", "calculatedParameter"):

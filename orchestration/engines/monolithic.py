@@ -45,6 +45,7 @@ unstable beyond about h = 2 / |lambda_max|).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import List, Mapping, Optional, Tuple
 
 import numpy as np
@@ -74,7 +75,7 @@ class _Diverged(Exception):
     """The state left the sane range, or the solver could not continue (the message says which)."""
 
 
-def simulate(scenario: Scenario, fmus: Mapping[str, object], sink, progress, stop: StopRequest,
+def simulate(scenario: Scenario, fmus: Mapping[str, Path], sink, progress, stop: StopRequest,
              method: Optional[str] = None, rtol: float = RTOL, atol: float = ATOL) -> Outcome:
     """Run `scenario` as one ODE and write its rows to `sink` (the engine interface of `runner`).
 
