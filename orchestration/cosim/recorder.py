@@ -50,7 +50,9 @@ class CsvRecorder:
         self.rows = 0
         self._pending: List[str] = [",".join(f'"{c}"' for c in self.columns) + "\n"]
         self._pending_chars = 0
-        self._kept_rows, self._kept_bytes, self._kept_time = 0, 0, None   # what is on disk, whole
+        # What is on disk, whole: rows, bytes (header included) and the time of the last row.
+        self._kept_rows, self._kept_bytes = 0, 0
+        self._kept_time: Optional[float] = None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
