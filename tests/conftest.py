@@ -6,6 +6,8 @@ test using one of `FMU_FIXTURES`; a test that builds FMUs without being marked f
 ``pytest -m "not needs_fmus"`` never needs a C compiler or an FMU build), ``slow`` for the longest
 tests, ``dask`` for tests that start a Dask cluster.
 """
+import subprocess
+import uuid
 from pathlib import Path
 
 import pytest
@@ -68,3 +70,16 @@ def failing_fmus(tmp_path_factory) -> dict:
     modules = {name: TESTS_DIR / name for name in ("demo_slave.py", "failing_slaves.py")}
     return {model: build_fmu(model, "flexarm.fmus.failing_slaves", out_dir, loader, extra_modules=modules)
             for model in ("LoggedDiscard", "SilentDiscard", "ErrorInStep")}
+
+
+@pytest.fixture
+def small_filesystem(tmp_path):
+    """A 192 kB tmpfs folder (needs the right to mount, as root has); skipped where it cannot be made."""
+    folder = tmp_path / f"small-{uuid.uuid4().hex[:6]}"
+    folder.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=192k", "tmpfs", str(folder)], capture_output=True,
+                          text=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {made.stderr.strip()}")
+    yield folder
+    subprocess.run(["umount", str(folder)], check=True)

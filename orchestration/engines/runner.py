@@ -174,9 +174,8 @@ def alpha_as_run(values: Mapping[VariableRef, object]) -> Optional[float]:
 
 
 def write_json(path: Path, data: Dict[str, object]) -> None:
-    """Write through a temporary file renamed into place; non-finite numbers become null.
-
-    Raises ResultsWriteError (naming `path`) when the file cannot be written; an older file stays as it was."""
+    """Write `data` as JSON through `write_text` (atomic; ResultsWriteError naming `path` when it fails);
+    non-finite numbers become null."""
     def clean(value):
         if isinstance(value, float) and not math.isfinite(value):
             return None
@@ -186,12 +185,19 @@ def write_json(path: Path, data: Dict[str, object]) -> None:
             return [clean(v) for v in value]
         return value
 
-    text = json.dumps(clean(data), indent=2) + "\n"
+    write_text(path, json.dumps(clean(data), indent=2) + "\n")
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write `text` (UTF-8) through a temporary file renamed into place, so that a reader sees the old
+    file or the whole new one. Raises ResultsWriteError (naming `path`) when the file cannot be
+    written (a full disk); an older file stays as it was."""
+    path = Path(path)
     tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-        with os.fdopen(fd, "w") as f:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
             f.write(text)
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)

@@ -20,7 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Iterator
 
-from flexarm.orchestration.errors import ConfigurationError
+from flexarm.orchestration.errors import ConfigurationError, ResultsWriteError
 
 LOCK_NAME = ".flexarm.lock"
 
@@ -43,7 +43,7 @@ def output_lock(out_dir: Path, command: str) -> Iterator[Path]:
     """Hold the lock of `out_dir` for `command` (e.g. ``"flexarm sweep"``) during the ``with`` block.
 
     Yields the lock file's path; raises ConfigurationError (nothing written) when another live process
-    holds the folder."""
+    holds the folder, ResultsWriteError when the owner cannot be written into the file (a full disk)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / LOCK_NAME
@@ -54,17 +54,17 @@ def output_lock(out_dir: Path, command: str) -> Iterator[Path]:
         except BlockingIOError:
             raise ConfigurationError(f"{out_dir} is in use by {_holder(handle)}; wait for it to end or choose "
                                      f"another --out") from None
-        handle.seek(0)
-        handle.truncate()
-        json.dump({"pid": os.getpid(), "host": socket.gethostname(), "command": command,
-                   "since": time.strftime("%Y-%m-%d %H:%M:%S")}, handle)
-        handle.flush()
+        owner = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
+                 "since": time.strftime("%Y-%m-%d %H:%M:%S")}
+        try:        # unbuffered, so that a full disk fails here and not again when the file is closed
+            os.ftruncate(handle.fileno(), 0)
+            os.write(handle.fileno(), json.dumps(owner).encode())
+        except OSError as error:
+            raise ResultsWriteError(path, error) from None
         try:
             yield path
         finally:
-            handle.seek(0)
-            handle.truncate()
-            handle.flush()
+            os.ftruncate(handle.fileno(), 0)
             fcntl.flock(handle, fcntl.LOCK_UN)
     finally:
         handle.close()

@@ -62,12 +62,22 @@ output_interval), one column per swept FMU variable (empty when the run's grid d
 it), every metric of ``flexarm run`` (`runner.run_scenario`; a metric per link ``name[i]``),
 ``warnings`` and ``fmus`` (a digest of the FMU files used). Status: that of the run
 (completed, diverged, failed, interrupted), ``error`` when the run could not start (the message
-says why: a rejected value, a missing FMU) and ``lost`` when the worker running it died.
-The spec is copied to ``DIR/sweep.toml``.
+says why: a rejected value, a missing FMU, an FMU file that changed) and ``lost`` when the
+workers running it died: Dask runs a task whose worker died again on another worker, up to
+``distributed.scheduler.allowed-failures`` times (3 by default), then gives it up (the message is
+Dask's KilledWorker). Each row is written whole by one write, so a sweep killed or interrupted
+keeps whole rows; a row that cannot be written (no space left on the device) ends the sweep with
+an error naming ``runs.csv``, the rows before it kept. The spec is copied to ``DIR/sweep.toml``.
+While it runs, a sweep holds ``DIR/.flexarm.lock`` (`output_lock`): another sweep or a
+``flexarm reproduce`` on DIR is refused, naming it.
 
 ``--resume`` continues a sweep in DIR: runs already in the table are skipped, rows with status
-interrupted, lost or error are run again. A spec with more values (a finer grid, more samples) can be
-resumed into the same DIR as long as it sweeps the same FMU variables: only the new runs run.
+interrupted, lost or error are run again, and a last row cut off by a kill in the middle of its
+write is dropped (a one-line warning) and its run run again. A spec with more values (a finer
+grid, more samples) can be resumed into the same DIR as long as it sweeps the same FMU
+variables: only the new runs run. A spec that does not have every run of the table (a changed
+[base], other axes, values no longer swept, other random draws) is refused with what differs
+from ``DIR/sweep.toml``: a table never mixes two studies.
 
 Workers and FMU files
 ---------------------
@@ -92,9 +102,9 @@ models. ``DIR`` is written by the client only, except with ``keep_results`` wher
 write ``DIR/runs/<run_id>/`` (then DIR must be shared too).
 
 The code, by responsibility: `spec` (the spec read and checked, its runs), `worker` (one run in a
-worker process), `table` (``runs.csv`` and ``--resume``), `cluster` (the runs on a Dask cluster),
-`progress` (the progress line) and `plot` (figures and ``summary.md``; imported on its own, since it
-needs matplotlib).
+worker process), `table` (``runs.csv`` written and read), `resume` (what ``--resume`` runs, refuses
+and repairs), `cluster` (the runs on a Dask cluster), `progress` (the progress line) and `plot`
+(figures and ``summary.md``; imported on its own, since it needs matplotlib).
 """
 from flexarm.orchestration.studies.sweep.cluster import SweepReport, dask_client, run_sweep, sweep_throughput
 from flexarm.orchestration.studies.sweep.spec import SweepRun, SweepSpec, expand, load_spec, parse_spec

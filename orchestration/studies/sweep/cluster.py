@@ -19,9 +19,11 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping, Optional, Sequence, Tuple
 
 from flexarm.orchestration.cosim.progress import ProgressBar
-from flexarm.orchestration.engines.runner import find_fmus
+from flexarm.orchestration.engines.runner import find_fmus, write_text
 from flexarm.orchestration.errors import COMPLETED, DIVERGED, ConfigurationError
+from flexarm.orchestration.studies.output_lock import output_lock
 from flexarm.orchestration.studies.sweep.progress import NoSweepProgress, SweepProgress
+from flexarm.orchestration.studies.sweep.resume import runs_to_do
 from flexarm.orchestration.studies.sweep.spec import SweepRun, SweepSpec, expand, parse_spec
 from flexarm.orchestration.studies.sweep.table import (
     LOST,
@@ -29,7 +31,6 @@ from flexarm.orchestration.studies.sweep.table import (
     RUNS_DIR,
     SPEC_COPY,
     RunTable,
-    runs_to_do,
     table_columns,
     table_row,
 )
@@ -70,7 +71,8 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None) 
     if workers < 1:
         raise ConfigurationError(f"--workers must be at least 1, not {workers}")
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+                      silence_logs=logging.ERROR, preload=[execute_run.__module__]) as cluster, \
+            Client(cluster) as client:
         yield client
 
 
@@ -131,25 +133,29 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, fmus: Mapping[str, Path], clien
 
     fmus: model name -> FMU file (`find_fmus`), read by every worker. client: a Dask client to use;
     otherwise a cluster is opened with `dask_client(scheduler, workers)` (a local one sized to the
-    runs left when `scheduler` is None). resume: skip the runs already in ``out_dir/runs.csv``.
-    quiet: no progress. Returns a `SweepReport` (counts of runs, wall time, the table's path).
+    runs left when `scheduler` is None). resume: skip the runs already in ``out_dir/runs.csv``
+    (`resume.runs_to_do`). quiet: no progress. Returns a `SweepReport` (counts of runs, wall time,
+    the table's path). Holds `output_lock` on `out_dir` throughout: raises ConfigurationError,
+    nothing written, when another command is writing into it; ResultsWriteError (naming the file)
+    when a file cannot be written (the table keeps its whole rows).
     """
     out_dir = Path(out_dir)
     wall0 = time.perf_counter()
-    runs = expand(spec)
-    todo = runs_to_do(spec, runs, out_dir, resume)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / SPEC_COPY).write_text(spec.source)
-    written = failed = 0
-    if todo:
-        progress = NoSweepProgress() if quiet else SweepProgress(len(todo), terminal=ProgressBar.wanted(quiet=False))
-        if client is not None:
-            written, failed = execute(todo, spec, out_dir, client, fmus, progress)
-        else:
-            if scheduler is None:
-                workers = min(machine_workers() if workers is None else workers, len(todo))
-            with dask_client(scheduler, workers) as own:
-                written, failed = execute(todo, spec, out_dir, own, fmus, progress)
+    with output_lock(out_dir, "flexarm sweep"):
+        runs = expand(spec)
+        todo = runs_to_do(spec, runs, out_dir, resume)
+        write_text(out_dir / SPEC_COPY, spec.source)
+        written = failed = 0
+        if todo:
+            progress = NoSweepProgress() if quiet else SweepProgress(len(todo),
+                                                                     terminal=ProgressBar.wanted(quiet=False))
+            if client is not None:
+                written, failed = execute(todo, spec, out_dir, client, fmus, progress)
+            else:
+                if scheduler is None:
+                    workers = min(machine_workers() if workers is None else workers, len(todo))
+                with dask_client(scheduler, workers) as own:
+                    written, failed = execute(todo, spec, out_dir, own, fmus, progress)
     return SweepReport(out_dir / RUNS_CSV, len(runs), len(runs) - len(todo), written, failed,
                        time.perf_counter() - wall0)
 

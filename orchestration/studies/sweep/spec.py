@@ -226,6 +226,48 @@ def load_spec(path: Path) -> SweepSpec:
     return parse_spec(text, str(path))
 
 
+def _values_swept(spec: SweepSpec, axis: Axis) -> List[Any]:
+    """Every grid value of `axis` in `spec`, each once."""
+    found: List[Any] = []
+    for grid in spec.grids:
+        for other, values in grid:
+            found += [v for v in values if other == axis and v not in found]
+    return found
+
+
+def differences(old: SweepSpec, new: SweepSpec) -> List[str]:
+    """What `new` changes in `old` that decides its runs, in words: settings and start values of
+    [base], the axes, grid values no longer swept, the random draws (more values or samples are
+    no difference: they only add runs)."""
+    found = []
+    for section, before, after in (("[base]", old.base, new.base), ("[base.set]", old.base_values, new.base_values)):
+        for name in sorted(set(before) | set(after)):
+            if before.get(name) != after.get(name):
+                found.append(f"{section} {name} {before.get(name, 'unset')} -> {after.get(name, 'unset')}")
+    old_axes, new_axes = old.axes, new.axes
+    removed = [a.label for a in old_axes if a not in new_axes]
+    added = [a.label for a in new_axes if a not in old_axes]
+    if removed:
+        found.append(f"no longer swept: {', '.join(removed)}")
+    if added:
+        found.append(f"newly swept: {', '.join(added)}")
+    for axis in (a for a in old_axes if a in new_axes):
+        gone = [v for v in _values_swept(old, axis) if v not in _values_swept(new, axis)]
+        if gone:
+            found.append(f"{axis.label} = {', '.join(map(str, gone))} no longer in a grid")
+    if old.random_axes and new.random_axes:
+        if old.seed != new.seed:
+            found.append(f"[random] seed {old.seed} -> {new.seed}")
+        if new.samples < old.samples:
+            found.append(f"[random] n {old.samples} -> {new.samples}")
+        drawn = dict(new.random_axes)
+        for axis, distribution in old.random_axes:
+            if axis in drawn and drawn[axis] != distribution:
+                found.append(f"[random] {axis.label} {distribution.kind} {list(distribution.arguments)} -> "
+                             f"{drawn[axis].kind} {list(drawn[axis].arguments)}")
+    return found
+
+
 @dataclass(frozen=True)
 class SweepRun:
     """One run of a sweep: its id, the swept values (name -> value) and the scenario to run."""

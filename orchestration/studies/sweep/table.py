@@ -1,31 +1,30 @@
-"""The sweep's output directory and its table ``runs.csv``: columns, rows, reading, and what
-``--resume`` still has to run (`runs_to_do`).
+"""The sweep's output directory and its table ``runs.csv``: columns, rows, writing and reading.
 
 Columns and statuses are described in the docstring of the `flexarm.orchestration.studies.sweep`
-package (Runs and results). Rows are appended and flushed one by one (`RunTable`), so an
-interrupted sweep keeps the rows it has.
+package (Runs and results). Rows are appended one by one, each by one write (`RunTable`), so an
+interrupted sweep keeps the rows it has; `read_rows` tells a last row cut off by a kill, which
+`resume` drops.
 """
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
-import tempfile
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from flexarm.orchestration.engines.metrics import LoopMetrics
+from flexarm.orchestration.engines.runner import write_text
 from flexarm.orchestration.engines.scenarios import LINKS
-from flexarm.orchestration.errors import INTERRUPTED, ConfigurationError
+from flexarm.orchestration.errors import ResultsWriteError
 from flexarm.orchestration.studies.sweep.spec import RUN_OPTIONS, SweepRun, SweepSpec, variable_column
 
 RUNS_CSV = "runs.csv"
 SPEC_COPY = "sweep.toml"
 RUNS_DIR = "runs"
 ERROR, LOST = "error", "lost"
-#: Statuses of rows that --resume runs again (an error row costs nothing to retry and may come
-#: from a worker that could not read the FMUs).
-RETRIED = (INTERRUPTED, LOST, ERROR)
 #: Run settings in the table, from the run's metrics or, for a run that did not start, its scenario.
 SETTINGS = ("case", "controller", "alpha", "engine", "master", "stop_time", "step", "output_interval")
 #: Scalar results of `run_scenario` in the table, after the swept FMU variables.
@@ -73,60 +72,80 @@ def table_row(run: SweepRun, outcome: Mapping[str, Any], fmus_digest: str) -> Di
     return {name: _cell(value) for name, value in row.items()}
 
 
+@dataclass
+class TableContents:
+    """What a runs table holds: its header, its whole rows, the cells of a last row cut off while
+    it was written (None when the table ends with a whole row) and rows with a wrong number of cells."""
+
+    header: List[str]
+    rows: List[Dict[str, str]]
+    torn: Optional[List[str]]
+    misshapen: List[List[str]]
+
+
+def read_contents(path: Path) -> TableContents:
+    """The rows of the table at `path`, a last row cut off by a kill in the middle of its write told apart.
+
+    A whole row ends with its line end outside quotes: a table that ends otherwise (no line end, or
+    an odd number of quote characters, which the csv module always writes in pairs) ends in a torn
+    row. A table whose header itself was cut off has no header and no rows."""
+    text = Path(path).read_bytes().decode("utf-8", errors="replace")
+    records = list(csv.reader(io.StringIO(text, newline="")))
+    torn = records.pop() if text and (not text.endswith("\n") or text.count('"') % 2) else None
+    header = records[0] if records else []
+    body = records[1:]
+    return TableContents(header, [dict(zip(header, cells)) for cells in body if len(cells) == len(header)], torn,
+                         [cells for cells in body if len(cells) != len(header)])
+
+
 def read_table(path: Path) -> Tuple[List[str], List[Dict[str, str]]]:
-    """Header and rows of a runs table."""
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        return list(reader.fieldnames or []), list(reader)
+    """Header and whole rows of a runs table (`read_contents`)."""
+    contents = read_contents(path)
+    return contents.header, contents.rows
+
+
+def csv_line(columns: Sequence[str], row: Mapping[str, str]) -> str:
+    """One row of the table as written, with its line end (cells of `row` not in `columns` left out)."""
+    line = io.StringIO()
+    csv.DictWriter(line, columns, extrasaction="ignore").writerow(row)
+    return line.getvalue()
 
 
 class RunTable:
-    """``runs.csv``: rows appended and flushed one by one, so an interrupted sweep keeps them."""
+    """``runs.csv`` opened to append rows, each written whole by one `os.write`, so that a sweep stopped
+    at any point leaves whole rows (only a kill in the middle of a write can cut off the last one,
+    which `resume` repairs). A write that fails (no space left) is cut back to the rows before it and
+    raises `ResultsWriteError` naming the file."""
 
     def __init__(self, path: Path, columns: Sequence[str]):
         self.path = Path(path)
         self.columns = list(columns)
-        new = not self.path.exists()
-        self._file = open(self.path, "a", newline="")
-        self._writer = csv.DictWriter(self._file, self.columns, extrasaction="ignore")
-        if new:
-            self._writer.writeheader()
-            self._file.flush()
+        try:
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        except OSError as error:
+            raise ResultsWriteError(self.path, error) from None
+        if os.fstat(self._fd).st_size == 0:
+            self._write(csv_line(self.columns, dict(zip(self.columns, self.columns))))
 
     def append(self, row: Mapping[str, str]) -> None:
-        self._writer.writerow(row)
-        self._file.flush()
+        self._write(csv_line(self.columns, row))
+
+    def _write(self, line: str) -> None:
+        data = line.encode("utf-8")
+        size = os.fstat(self._fd).st_size
+        written = 0
+        try:
+            while written < len(data):
+                written += os.write(self._fd, data[written:])
+        except OSError as error:
+            os.ftruncate(self._fd, size)
+            raise ResultsWriteError(self.path, error, "the rows before are kept whole; continue with --resume "
+                                                      "once there is space") from None
 
     def close(self) -> None:
-        self._file.close()
+        os.close(self._fd)
 
 
-def _rewrite(path: Path, columns: Sequence[str], rows: Sequence[Mapping[str, str]]) -> None:
-    """Replace the table by `rows` through a temporary file renamed into place."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    with os.fdopen(fd, "w", newline="") as f:
-        writer = csv.DictWriter(f, columns)
-        writer.writeheader()
-        writer.writerows(rows)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
-
-
-def runs_to_do(spec: SweepSpec, runs: Sequence[SweepRun], out_dir: Path, resume: bool) -> List[SweepRun]:
-    """The `runs` of `spec` not yet in ``out_dir/runs.csv`` (rows to retry are dropped from it)."""
-    path = Path(out_dir) / RUNS_CSV
-    if not path.exists():
-        return list(runs)
-    if not resume:
-        raise ConfigurationError(f"{path} exists: pass --resume to continue that sweep, or choose another --out")
-    header, rows = read_table(path)
-    columns = table_columns(spec)
-    if header != columns:
-        raise ConfigurationError(f"{path} has other columns than this sweep (swept FMU variables "
-                                 f"{', '.join(spec.variable_columns) or 'none'}); use another --out")
-    # a row cut short (the sweep killed while writing it) has missing cells: it is run again
-    kept = [row for row in rows if row["status"] not in RETRIED and None not in row and None not in row.values()]
-    if len(kept) < len(rows):
-        _rewrite(path, columns, kept)
-    done = {row["run_id"] for row in kept}
-    return [run for run in runs if run.run_id not in done]
+def rewrite_table(path: Path, columns: Sequence[str], rows: Sequence[Mapping[str, str]]) -> None:
+    """Replace the table by `rows`, atomically (`write_text`)."""
+    write_text(path, "".join(csv_line(columns, row) for row in [dict(zip(columns, columns)), *rows]))

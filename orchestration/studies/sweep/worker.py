@@ -8,6 +8,7 @@ run could not run: a failed run is a result, never an exception that would kill 
 from __future__ import annotations
 
 import hashlib
+import signal
 import socket
 import tempfile
 import threading
@@ -82,3 +83,11 @@ def execute_run(task: RunTask) -> Dict[str, Any]:
         return {"status": ERROR, "message": str(e)}
     except Exception as e:  # anything else an FMU or the master raises: recorded in its row
         return {"status": ERROR, "message": f"{type(e).__name__}: {e}"}
+
+
+def dask_setup(worker: Any) -> None:
+    """Start of a worker process of the local cluster (`cluster.dask_client` preloads this module): it
+    ignores SIGINT. Ctrl-C on a terminal goes to the whole process group; the client answers it (its rows
+    kept, the runs in flight cancelled, the cluster closed), and workers interrupted too would only
+    print tracebacks."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -5,7 +5,6 @@ import json
 import os
 import subprocess
 import sys
-import uuid
 from pathlib import Path
 
 import pytest
@@ -53,19 +52,6 @@ def test_a_failed_write_keeps_whole_rows_and_names_the_file(stand_ins, tmp_path,
     _assert_whole_rows(tmp_path / RESULTS_CSV, metrics["t_end"])
     assert json.loads((tmp_path / "metrics.json").read_text())["status"] == "failed"
     assert not list(tmp_path.glob(".*.part"))
-
-
-@pytest.fixture
-def small_filesystem(tmp_path):
-    """A 192 kB tmpfs folder (needs the right to mount, as root has here); skipped where it cannot be made."""
-    folder = tmp_path / f"small-{uuid.uuid4().hex[:6]}"
-    folder.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=192k", "tmpfs", str(folder)], capture_output=True,
-                          text=True)
-    if made.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here: {made.stderr.strip()}")
-    yield folder
-    subprocess.run(["umount", str(folder)], check=True)
 
 
 def test_flexarm_run_on_a_full_filesystem(stand_ins, small_filesystem):

@@ -145,12 +145,6 @@ def test_progress_into_a_log_writes_a_line_per_finished_run():
 # -- runs on a cluster ------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def client():
-    with sweep.dask_client(workers=2) as client:
-        yield client
-
-
-@pytest.fixture(scope="module")
 def compared_sweep(client, fmu_dir, tmp_path_factory):
     """The compared spec plus a failing run, swept on 2 workers: (spec, out dir, report)."""
     spec = sweep.parse_spec(COMPARED_SPEC + FAILING_GRID)
