@@ -34,8 +34,9 @@ import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 from matplotlib.colors import LogNorm  # noqa: E402
 from matplotlib.ticker import NullLocator  # noqa: E402
 
+from flexarm.orchestration.engines.runner import write_text  # noqa: E402
 from flexarm.orchestration.engines.scenarios import LINKS  # noqa: E402
-from flexarm.orchestration.errors import ConfigurationError  # noqa: E402
+from flexarm.orchestration.errors import ConfigurationError, ResultsWriteError  # noqa: E402
 from flexarm.orchestration.studies.sweep.spec import RUN_OPTIONS, SweepSpec, load_spec, variable_column  # noqa: E402
 from flexarm.orchestration.studies.sweep.table import RUNS_CSV, SPEC_COPY, read_table  # noqa: E402
 
@@ -179,8 +180,7 @@ def _metrics_vs(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric
     strip.set_title("every run: o completed, x diverged, v failed", fontsize="medium")
     strip.grid(True, axis="x", alpha=0.3)
     fig.suptitle(f"Tip errors of the runs that completed, against {axis.coordinate}")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
 
 
 @dataclass
@@ -247,8 +247,7 @@ def _stability_map(maps: List[Tuple[str, PlotAxis, PlotAxis, List[Dict[str, str]
         fig.colorbar(mappable, ax=panels.ravel().tolist(), label="tail tip error (rad), bounded runs")
     fig.suptitle("Bounded runs coloured by tail tip error; div = diverged (at t), fail = failed; "
                  "* = beyond the small-deflection range", fontsize=9)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _summary(description: str, rows: Sequence[Dict[str, str]], axes: Sequence[PlotAxis],
@@ -289,6 +288,18 @@ def _summary(description: str, rows: Sequence[Dict[str, str]], axes: Sequence[Pl
     return "\n".join(lines)
 
 
+def _save(fig, path: Path) -> None:
+    """Write `fig` to `path` and close it; a write that fails (a full disk) leaves no partial file and
+    raises ResultsWriteError naming it."""
+    try:
+        fig.savefig(path, dpi=120)
+    except OSError as error:
+        Path(path).unlink(missing_ok=True)
+        raise ResultsWriteError(path, error) from None
+    finally:
+        plt.close(fig)
+
+
 def plot_sweep(out_dir: Path) -> List[Path]:
     """Write the figures and ``summary.md`` of the sweep in `out_dir`; return their paths."""
     out_dir = Path(out_dir)
@@ -317,5 +328,5 @@ def plot_sweep(out_dir: Path) -> List[Path]:
         _stability_map(maps, out_dir / MAP_PNG)
         figures.append(out_dir / MAP_PNG)
     summary = out_dir / SUMMARY_MD
-    summary.write_text(_summary(spec.description, rows, axes, groups, figures))
+    write_text(summary, _summary(spec.description, rows, axes, groups, figures))
     return figures + [summary]

@@ -364,7 +364,7 @@ def test_a_full_disk_while_rows_are_written_ends_the_sweep_in_one_line_and_resum
 def _fill(folder: Path, pages_left: int) -> Path:
     """Fill the filesystem of `folder` up to `pages_left` free blocks; returns the file that fills it."""
     stat = os.statvfs(folder)
-    filler = folder / "filler"
+    filler = folder / f"filler{len(list(folder.glob('filler*')))}"
     filler.write_bytes(b"\0" * ((stat.f_bavail - pages_left) * stat.f_frsize))
     assert os.statvfs(folder).f_bavail == pages_left
     return filler
@@ -373,7 +373,8 @@ def _fill(folder: Path, pages_left: int) -> Path:
 @pytest.mark.dask
 def test_a_sweep_on_a_filesystem_that_fills_up(client, stand_ins, small_filesystem, tmp_path, capsys):
     """On a real small filesystem with room for the lock, the spec copy and one block of the table:
-    the sweep stops at the row that does not fit, the rows before stay whole, --resume ends it."""
+    the sweep stops at the row that does not fit, the rows before stay whole, --resume ends it; then
+    the filesystem is filled again, and drawing the figures stops with an error naming the first."""
     runs = 24
     spec_file = write_spec(tmp_path, SPEC.replace(str(list(DAMPING)), str([0.05 * (i + 1) for i in range(runs)])))
     out_dir = small_filesystem / "sweep"
@@ -388,6 +389,12 @@ def test_a_sweep_on_a_filesystem_that_fills_up(client, stand_ins, small_filesyst
     assert report.skipped + report.executed == runs and report.failed == 0
     rows = whole_rows(out_dir)
     assert len(rows) == runs and {row["status"] for row in rows} == {"completed"}
+
+    _fill(small_filesystem, pages_left=0)                 # and the figures do not fit
+    assert cli.main(["sweep", "--plot", str(out_dir)]) == exit_codes.EXIT_FAILED
+    _assert_one_line_error_naming(capsys, out_dir / "metrics_vs_plant_damping.png")
+    assert not (out_dir / "metrics_vs_plant_damping.png").exists()
+    assert whole_rows(out_dir) == rows
 
 
 def test_a_sweep_on_a_full_filesystem_stops_at_its_lock_file(stand_ins, small_filesystem, tmp_path, capsys):
