@@ -2,8 +2,8 @@
 
 Columns and statuses are described in the docstring of the `flexarm.orchestration.studies.sweep`
 package (Runs and results). Rows are appended one by one, each by one write (`RunTable`), so an
-interrupted sweep keeps the rows it has; `read_rows` tells a last row cut off by a kill, which
-`resume` drops.
+interrupted sweep keeps the rows it has; `read_contents` tells a last row cut off by a kill,
+which `resume` drops.
 """
 from __future__ import annotations
 
@@ -111,6 +111,10 @@ def csv_line(columns: Sequence[str], row: Mapping[str, str]) -> str:
     return line.getvalue()
 
 
+def _header_line(columns: Sequence[str]) -> str:
+    return csv_line(columns, dict(zip(columns, columns)))
+
+
 class RunTable:
     """``runs.csv`` opened to append rows, each written whole by one `os.write`, so that a sweep stopped
     at any point leaves whole rows (only a kill in the middle of a write can cut off the last one,
@@ -125,7 +129,7 @@ class RunTable:
         except OSError as error:
             raise ResultsWriteError(self.path, error) from None
         if os.fstat(self._fd).st_size == 0:
-            self._write(csv_line(self.columns, dict(zip(self.columns, self.columns))))
+            self._write(_header_line(self.columns))
 
     def append(self, row: Mapping[str, str]) -> None:
         self._write(csv_line(self.columns, row))
@@ -148,4 +152,4 @@ class RunTable:
 
 def rewrite_table(path: Path, columns: Sequence[str], rows: Sequence[Mapping[str, str]]) -> None:
     """Replace the table by `rows`, atomically (`write_text`)."""
-    write_text(path, "".join(csv_line(columns, row) for row in [dict(zip(columns, columns)), *rows]))
+    write_text(path, _header_line(columns) + "".join(csv_line(columns, row) for row in rows))

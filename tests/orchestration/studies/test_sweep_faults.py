@@ -258,7 +258,8 @@ def test_a_client_stopped_mid_sweep_leaves_whole_rows_and_resume_finishes_the_sw
             pass
     if how == "ctrl-c":
         assert process.returncode == exit_codes.EXIT_INTERRUPTED, stderr
-        assert f"sweep interrupted; the finished runs are in {out_dir / sweep.RUNS_CSV}, continue with --resume" in stderr
+        table_path = out_dir / sweep.RUNS_CSV
+        assert f"sweep interrupted; the finished runs are in {table_path}, continue with --resume" in stderr
         assert "Traceback" not in stderr, "a worker process was interrupted too"
     else:
         assert process.returncode == -signal.SIGKILL, stderr
