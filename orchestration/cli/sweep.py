@@ -41,7 +41,9 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 def command(args) -> int:
     """``flexarm sweep``: exit 0 when every run completed or diverged, 1 when some run failed
-    (its row says why), 2 when the sweep cannot start, 130 on Ctrl-C (rows so far are kept)."""
+    (its row says why) or a file could not be written (no space left: the rows so far are kept, one
+    line names the file), 2 when the sweep cannot start (e.g. DIR in use by another command, a spec
+    that --resume would mix with the table's), 130 on Ctrl-C (rows so far are kept)."""
     if args.plot is not None:
         if args.spec is not None or args.out is not None:
             raise ConfigurationError("--plot DIR takes no SPEC and no --out")
