@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import List
 
 from flexarm.orchestration.cli.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
-from flexarm.orchestration.cosim.master import MASTERS
+from flexarm.orchestration.cosim.masters import MASTERS
 from flexarm.orchestration.cosim.step_control import DEFAULT_RTOL
 from flexarm.orchestration.engines.runner import ENGINES, METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario
 from flexarm.orchestration.engines.scenarios import (

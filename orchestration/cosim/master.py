@@ -77,6 +77,7 @@ class Outcome:
     constants: Dict[str, float] = field(default_factory=dict)
     warnings: List[str] = field(default_factory=list)
     step_control: Optional[Dict[str, object]] = None   # statistics of a step-controlled run
+    iteration: Optional[Dict[str, object]] = None      # statistics of the implicit master's iteration
 
 
 class StopRequest:
@@ -144,6 +145,7 @@ class Port:
     ``get_real(component, out_vr, n_out, out_view)``, `out_view` being the instance's slice of `row`.
     ``push`` sets all inputs, ``push_upstream`` those whose sources are in `upstream` (the row
     positions of the instances before this one in the visiting order), ``push_late`` the others.
+    The instance's outputs are the row positions ``offset .. offset + n_out - 1``.
     rolls_back: the master may set an earlier FMU state, so doStep is told not to discard them.
     """
 
@@ -154,6 +156,7 @@ class Port:
         n_out = len(plan_unit.outputs)
         self.n_in, self.n_out = len(inputs), n_out
         self.in_vr, self.in_buf, self.feeds, self.push = self._setter(inputs)
+        self.offset = plan_unit.offset
         self.push_upstream = self._setter([(vr, j) for vr, j in inputs if j in upstream])[3]
         self.push_late = self._setter([(vr, j) for vr, j in inputs if j not in upstream])[3]
         self.out_vr = (ctypes.c_uint * n_out)(*[v.valueReference for v in plan_unit.outputs])

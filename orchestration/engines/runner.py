@@ -9,7 +9,7 @@ Engines. An engine is a function ``engine(scenario, fmus, sink, progress, stop) 
 (`master.Outcome`): it calls ``sink.begin(columns, constants)`` once, then ``sink.row(time,
 values)`` per output point, with the column names the co-simulation uses (`recorder`), and
 raises `ConfigurationError` for anything wrong before the first step. ``cosim`` runs the FMUs
-with `master.simulate`; ``monolithic`` is `engines.monolithic.simulate` with the same
+with `masters.simulate`; ``monolithic`` is `engines.monolithic.simulate` with the same
 signature, used when that module is installed.
 """
 from __future__ import annotations
@@ -24,12 +24,13 @@ import time
 from pathlib import Path
 from typing import Callable, Dict, Mapping, Optional, Sequence
 
-from flexarm.orchestration.cosim import master
+from flexarm.orchestration.cosim import masters
 from flexarm.orchestration.cosim.master import Outcome, StopRequest
 from flexarm.orchestration.cosim.progress import progress_for
 from flexarm.orchestration.cosim.recorder import CsvRecorder
 from flexarm.orchestration.cosim.step_control import StepControl
 from flexarm.orchestration.cosim.system import SystemSpec, VariableRef, plan_system
+from flexarm.orchestration.engines import early_divergence
 from flexarm.orchestration.engines.metrics import LIMIT_NAME, LoopMetrics
 from flexarm.orchestration.engines.scenarios import ENGINE_NAMES, PLANT, Scenario
 from flexarm.orchestration.errors import ConfigurationError
@@ -63,19 +64,25 @@ class ResultSink:
 def simulate_system(spec: SystemSpec, *, master_name: str, stop_time: float, step: float,
                     output_interval: Optional[float], step_tolerance: Optional[float], sink, progress,
                     stop: StopRequest) -> Outcome:
-    """Run `spec` with the co-simulation master: fixed steps, or with step_tolerance the step
-    control on the plant's outputs (on every output in a system without a plant instance)."""
+    """Run `spec` with the co-simulation master `master_name` (`masters.MASTERS`): fixed steps, or with
+    step_tolerance the step control on the plant's outputs (on every output in a system without a
+    plant instance)."""
     plan = plan_system(spec)
     compare = (PLANT,) if PLANT in spec.instances else ()
-    loop = None if step_tolerance is None else StepControl(rtol=step_tolerance, compare=compare)
-    return master.simulate(plan, master=master_name, stop_time=stop_time, step=step, output_interval=output_interval,
-                           sink=sink, progress=progress, stop=stop, loop=loop)
+    control = None if step_tolerance is None else StepControl(rtol=step_tolerance, compare=compare)
+    return masters.simulate(plan, master_name=master_name, stop_time=stop_time, step=step,
+                            output_interval=output_interval, sink=sink, progress=progress, stop=stop,
+                            step_control=control)
 
 
 def cosim_engine(scenario: Scenario, fmus: Mapping[str, Path], sink, progress, stop: StopRequest) -> Outcome:
-    return simulate_system(scenario.system(fmus), master_name=scenario.master, stop_time=scenario.stop_time,
-                           step=scenario.step, output_interval=scenario.effective_output_interval(),
-                           step_tolerance=scenario.step_tolerance, sink=sink, progress=progress, stop=stop)
+    """The co-simulation of `scenario`; an explicit master's early blow-up is explained in the
+    message (`early_divergence`)."""
+    outcome = simulate_system(scenario.system(fmus), master_name=scenario.master, stop_time=scenario.stop_time,
+                              step=scenario.step, output_interval=scenario.effective_output_interval(),
+                              step_tolerance=scenario.step_tolerance, sink=sink, progress=progress, stop=stop)
+    early_divergence.explain(scenario, outcome)
+    return outcome
 
 
 def monolithic_engine(scenario: Scenario, fmus: Mapping[str, Path], sink, progress, stop: StopRequest) -> Outcome:
@@ -147,6 +154,7 @@ def run_recorded(out_dir: Path, label: str, start_time: float, stop_time: float,
         "message": outcome.message,
         "deflection_ratio_limit": outcome.constants.get(LIMIT_NAME),
         **({} if outcome.step_control is None else {"step_control": outcome.step_control}),
+        **({} if outcome.iteration is None else {"iteration": outcome.iteration}),
         **(sink.metrics.result() if sink.metrics is not None else {}),
         "parameters": {str(ref): value for ref, value in values.items()},
         "constants": outcome.constants,

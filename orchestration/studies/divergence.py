@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from typing import Dict, Optional
 
+from flexarm.orchestration.engines.early_divergence import stability_step_limit
 from flexarm.orchestration.errors import COMPLETED, DIVERGED
 
 ARM, COSIMULATION, UNDETERMINED = "arm", "co-simulation", "undetermined"
@@ -28,11 +29,6 @@ ARM, COSIMULATION, UNDETERMINED = "arm", "co-simulation", "undetermined"
 SIMILAR_TIME_RTOL = 0.25
 #: ...or by at most this many communication steps (divergences right after the start).
 SIMILAR_TIME_STEPS = 10
-
-
-def stability_step_limit(eigenvalue: Optional[float]) -> Optional[float]:
-    """2 / |lambda_max|: the largest communication step for which holding the inputs is stable."""
-    return None if eigenvalue is None or eigenvalue == 0 else 2.0 / abs(eigenvalue)
 
 
 def similar_times(t1: float, t2: float, step: float) -> bool:
