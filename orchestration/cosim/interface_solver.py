@@ -18,21 +18,26 @@ moves. Each call of `evaluate` is one *evaluation* (counted). Per component k of
   across the jump, no U_k solves r_k = 0. The consistent value is Filippov's: the convex
   combination of the two sides of the jump that keeps the switching output on its surface at the
   step's end (the implicit discretization of sliding modes, Acary and Brogliato 2010). It is the
-  location of the jump along U_k, found by a search on the sign of r_k along U_k (`_Bracket`): a
-  bracket from the predicted value, widened geometrically until r_k changes sign, then regula
-  falsi (Illinois), which converges superlinearly on a root and like bisection on a jump; the value
-  returned is the chord's zero in the final bracket, the convexified value. The switching
-  components are searched together, each evaluation serving all of them (each r_k read at its own
-  coordinate: the coupling of one component's jump location to the others' values is left to the
-  next pass, which confirms or moves every location). A component becomes switching when a Newton
-  step reverses the sign of its residual without reducing it (it crossed a jump) and stays so
-  while the search finds a jump, warm-started from the previous step.
+  location of the jump along U_k, found by a search on the sign of r_k along U_k, the other
+  components fixed (`_Bracket`): a walk from U_k past the expected location, steps growing
+  geometrically until r_k changes sign, then bisection while the bracket holds a jump (r_k changes
+  across it by far more than its smooth slope allows: the values on the two sides say nothing of
+  where the jump is) and regula falsi (Illinois), which converges superlinearly, on a root; the
+  value returned is the chord's zero in the final bracket, the convexified value. The switching
+  components are searched one after the other, the least coupled first, in passes until none
+  moves: the jump of one moves with the others' values (where the plant's outputs cross a
+  switching surface depends on all the torques), by a coupling B, U_k + sum_j B_kj U_j being
+  constant along the jump, that is learned from successive locations (Broyden's update) and kept
+  from step to step, and tells each search where to expect the jump after the others moved. A
+  component becomes switching when a Newton step reverses the sign of its residual without
+  reducing it (it crossed a jump), and stays so while its search finds a jump, starting each step
+  from the predicted value.
 
 `Predictor` gives each step's first U. Tolerance of component k: atol * nominal_k + rtol |U_k|.
 """
 from __future__ import annotations
 
-from typing import Callable, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -44,16 +49,18 @@ JUMP_RATIO = 0.1
 JUMP_SLOPE = 10.0
 #: Newton steps shrinking by less than this factor refresh dG/dU.
 SLOW_CONTRACTION = 0.3
-#: The model is solved to this fraction of the tolerance, so that the accepted values are smooth
-#: enough in time for `Predictor` to predict them within the tolerance.
+#: The model is solved to this fraction of the tolerance: a jump located to +-PRECISION tolerances,
+#: which the master's check after stepping with it accepts (the model's own error is smaller).
 PRECISION = 0.5
+#: The coupling of two switching components is learned from locations at least this many goals apart.
+COUPLING_EVIDENCE = 4.0
 #: Bracket widening factor of the one-dimensional search.
 WIDEN = 4.0
-#: The search's bracket starts at this many times the prediction error of the component.
+#: A switching component's jump is expected within this many times its prediction error.
 PREDICTION_MARGIN = 2.0
 MAX_PASSES = 8
 MAX_NEWTON = 8
-MAX_WIDENINGS = 40
+MAX_WIDENINGS = 12
 MAX_REFINEMENTS = 80
 
 SMOOTH, JUMP = "smooth", "jump"
@@ -69,6 +76,7 @@ class InterfaceSolver:
         self.n, self.rtol = n, rtol
         self.atol = atol * np.asarray(nominal, float)
         self.dG: Optional[np.ndarray] = None        # dG/dU
+        self.coupling = np.zeros((n, n))            # B of the module docstring (`_learn_coupling`)
         self.switching = np.zeros(n, bool)
         self.evaluations = self.jacobians = 0
         self._evaluate: Evaluate = lambda U: U
@@ -85,8 +93,8 @@ class InterfaceSolver:
         """The consistent U of the model `evaluate`, starting from U_b with G(U_b) = G_b (after
         `MAX_PASSES` passes, the last U reached).
 
-        widths: per component, the first bracket half-width of the search of a switching
-        component (default: its tolerance).
+        widths: per component, how far from U_b a switching component's jump may be expected
+        (default, and at least: the goal, `PRECISION` times its tolerance).
         """
         self._evaluate = evaluate
         goal = PRECISION * self.tolerance(U_b)
@@ -94,11 +102,12 @@ class InterfaceSolver:
         U, r = U_b.copy(), U_b - G_b
         if self.dG is None:
             self._refresh_jacobian(U, r, self.tolerance(U_b))
+        last: Dict[int, np.ndarray] = {k: U_b for k in np.flatnonzero(self.switching)}
         for _ in range(MAX_PASSES):
             start = U.copy()
             switching = np.flatnonzero(self.switching)
             if switching.size:
-                U, r = self._search(U, r, switching, widths, goal)
+                U, r = self._search(U, r, switching, widths, goal, last)
                 widths[switching] = goal[switching]
             smooth = np.flatnonzero(~self.switching)
             if smooth.size:
@@ -174,124 +183,151 @@ class InterfaceSolver:
 
     # -- search of the switching components ------------------------------------------------------------
     def _search(self, U: np.ndarray, r: Optional[np.ndarray], components: np.ndarray, widths: np.ndarray,
-                goal: np.ndarray) -> Tuple[np.ndarray, Optional[np.ndarray]]:
-        """Locate where r_k changes sign along U_k near U[k], for every k in `components` at once
-        (r: the residual at U, or None if unknown); returns U moved to the locations and the residual
-        there if an evaluation was made at exactly that point (else None). A component whose search
-        finds no sign change, or a root rather than a jump, becomes smooth."""
-        brackets = [_Bracket(float(U[k]), None if r is None else float(r[k]), float(widths[k]), float(goal[k]),
-                             self._slope(k)) for k in components]
-        trial, r_trial = U.copy(), r
-        while not all(b.done for b in brackets):
-            trial = U.copy()
-            for k, bracket in zip(components, brackets):
+                goal: np.ndarray, last: Dict[int, np.ndarray]) -> Tuple[np.ndarray, Optional[np.ndarray]]:
+        """Locate the sign change of r_k along U_k of each switching component k in `components`, one
+        after the other, the others fixed (r: the residual at U, or None if unknown). Each search
+        walks from U_k towards where the learned coupling moves the component's last location
+        `last[k]` for the others' changes since (`coupling`). Returns U with the locations and the
+        residual there if known. A component whose search finds no sign change,
+        or a root rather than a jump, becomes smooth."""
+        dependence = [np.sum(np.abs(self.coupling[k]) * goal) / goal[k] for k in components]
+        for k in components[np.argsort(dependence, kind="stable")]:
+            expected = float(U[k])
+            if k in last:
+                expected = float(last[k][k] + self.coupling[k] @ (last[k] - U))
+            bracket = _Bracket(int(k), float(U[k]), r, float(widths[k]), float(goal[k]), self._slope(k), expected)
+            trial, r_trial = U.copy(), r
+            while not bracket.done:
+                trial = U.copy()
                 trial[k] = bracket.next_point()
-            r_trial = self._residual(trial)
-            if not np.all(np.isfinite(r_trial)):
-                break
-            for k, bracket in zip(components, brackets):
-                bracket.update(float(trial[k]), float(r_trial[k]))
-        located = U.copy()
-        for k, bracket in zip(components, brackets):
-            located[k] = bracket.x
+                r_trial = self._residual(trial)
+                if not np.all(np.isfinite(r_trial)):
+                    break
+                bracket.update(float(trial[k]), r_trial)
             self.switching[k] = bracket.kind == JUMP
-        return located, (r_trial if np.array_equal(located, trial) else None)
+            U = U.copy()
+            U[k] = bracket.x
+            r = bracket.residual if bracket.residual is not None else (r_trial if trial[k] == U[k] else None)
+            if self.switching[k]:
+                if k in last:
+                    self._learn_coupling(k, last[k], U, goal)
+                last[k] = U.copy()
+        return U, r
 
+    def _learn_coupling(self, k: int, previous: np.ndarray, located: np.ndarray, goal: np.ndarray) -> None:
+        """Update row k of the coupling from two locations of the jump of component k (Broyden's
+        update): the jump lies where U_k + sum_j B_kj U_j is constant, so two locations L, L' give
+        dL_k + B_k . dL_others = 0. Only when the others moved by several times their goal (else the
+        locations' own error dominates)."""
+        others = np.flatnonzero(np.arange(self.n) != k)
+        moved = (located - previous)[others]
+        if others.size == 0 or np.max(np.abs(moved) / goal[others]) < COUPLING_EVIDENCE:
+            return
+        mismatch = located[k] - previous[k] + self.coupling[k, others] @ moved
+        self.coupling[k, others] -= mismatch * moved / (moved @ moved)
 
 class _Bracket:
-    """The search of one switching component (`InterfaceSolver._search`): a state machine fed with
-    r_k at the points it asks for, until `done`; then `x` is the location and `kind` JUMP, SMOOTH
-    (a root) or None (no sign change found: x is the start)."""
+    """The search of one switching component k along U_k (`InterfaceSolver._search`): a state machine
+    fed with the residual at the points it asks for, until `done`. Then `x` is the location, `kind`
+    JUMP, SMOOTH (a root) or None (no sign change found: x is the start), and `residual` the
+    residual at x if known (interpolated across the final bracket, the other components being
+    smooth along it)."""
 
-    def __init__(self, x0: float, r0: Optional[float], width: float, goal: float, slope: float):
-        self.x0, self.width, self.goal, self.slope = x0, width, goal, slope
+    def __init__(self, k: int, x0: float, r0: Optional[np.ndarray], width: float, goal: float, slope: float,
+                 expected: float):
+        """Start at x0 (with its residual r0, if known), the sign change expected near `expected`
+        within `width`: the walk's first step goes that far past it."""
+        self.k, self.x0, self.width, self.goal, self.slope = k, x0, width, goal, slope
+        self.expected = expected
         self.x, self.kind, self.done = x0, None, False
-        self.points: List[Tuple[float, float]] = []         # (U_k, r_k) met, for the start
+        self.residual: Optional[np.ndarray] = None
+        self.points: List[Tuple[float, np.ndarray]] = []     # the points met before the bracket
         self.reversed = False
         self.widenings = self.refinements = 0
-        if r0 is None:
-            self.phase = "pair"                              # probe both sides of x0 first
-        elif r0 == 0.0:
-            self.kind, self.done = SMOOTH, True
-        else:
-            self.points.append((x0, r0))
-            self._walk(x0, r0, -np.sign(r0 * slope))
+        self.phase = "centre"
+        if r0 is not None:
+            self._centre(r0)
 
     # -- phases --------------------------------------------------------------------------------------
-    def _walk(self, a: float, r_a: float, direction: float) -> None:
-        """Walk from the point a already met in `direction`, steps growing by `WIDEN`."""
-        self.phase, self.a, self.r_a, self.direction = "walk", a, r_a, direction
-        self.step = abs(a - self.x0) * WIDEN or self.width
+    def _centre(self, r0: np.ndarray) -> None:
+        """The residual at the start is known: done on a root, else walk towards the sign change."""
+        self.points.append((self.x0, r0))
+        if r0[self.k] == 0.0:
+            self.kind, self.done, self.residual = SMOOTH, True, r0
+        else:
+            self._walk(self.x0, r0, -np.sign(r0[self.k] * self.slope))
 
-    def _refine(self, a: float, r_a: float, b: float, r_b: float) -> None:
+    def _walk(self, a: float, r_a: np.ndarray, direction: float) -> None:
+        """Walk from the point a already met in `direction`, steps growing by `WIDEN`, the first one
+        past the expected location by the width."""
+        self.phase, self.a, self.r_a, self.direction = "walk", a, r_a, direction
+        self.step = max(self.width, direction * (self.expected - self.x0) + self.width)
+
+    def _refine(self, a: float, r_a: np.ndarray, b: float, r_b: np.ndarray) -> None:
         self.phase = "refine"
         self.a, self.r_a, self.b, self.r_b = a, r_a, b, r_b
-        self.f_a, self.f_b = r_a, r_b          # the chord's values (Illinois halves the one kept twice)
+        self.f_a, self.f_b = r_a[self.k], r_b[self.k]    # the chord's values (Illinois halves the one kept twice)
         self.kept = 0
         self.widths = [np.inf, np.inf, abs(b - a)]      # the bracket's last three widths
         self._finish_if_narrow()
 
+    def _holds_jump(self) -> bool:
+        """r_k changes across the bracket by more than `JUMP_SLOPE` times its smooth slope allows."""
+        return abs(self.r_b[self.k] - self.r_a[self.k]) > JUMP_SLOPE * abs(self.slope) * abs(self.b - self.a)
+
     def _finish_if_narrow(self, force: bool = False) -> None:
         if force or abs(self.b - self.a) <= 2.0 * self.goal:
-            theta = self.r_a / (self.r_a - self.r_b)
+            k = self.k
+            theta = self.r_a[k] / (self.r_a[k] - self.r_b[k])
             self.x = self.a + theta * (self.b - self.a)
-            jump = abs(self.r_b - self.r_a) > JUMP_SLOPE * abs(self.slope) * abs(self.b - self.a)
-            self.kind, self.done = (JUMP if jump else SMOOTH), True
+            self.residual = self.r_a + theta * (self.r_b - self.r_a)
+            self.kind, self.done = (JUMP if self._holds_jump() else SMOOTH), True
 
     def next_point(self) -> float:
-        if self.done:
+        if self.done or self.phase == "centre":
             return self.x
-        if self.phase == "pair":
-            return self.x0 - self.width if not self.points else self.x0 + self.width
         if self.phase == "walk":
             return self.x0 + self.direction * self.step
         a, b = self.a, self.b
+        if self._holds_jump():
+            return 0.5 * (a + b)                # the sides' values say nothing of where the jump is
         c = b - self.f_b * (b - a) / (self.f_b - self.f_a)
         if self.widths[-1] > 0.5 * self.widths[-3] or not min(a, b) < c < max(a, b):
             c = 0.5 * (a + b)                   # regula falsi stalls (one end kept): bisect
         return c
 
-    def update(self, c: float, r_c: float) -> None:
+    def update(self, c: float, r: np.ndarray) -> None:
         if self.done:
             return
-        if self.phase == "pair":
-            self.points.append((c, r_c))
-            if len(self.points) == 2:
-                (lo, r_lo), (hi, r_hi) = self.points
-                if np.sign(r_lo) != np.sign(r_hi):
-                    self._refine(lo, r_lo, hi, r_hi)
-                else:                            # walk on from the side where |r_k| is smaller
-                    a, r_a = (lo, r_lo) if abs(r_lo) < abs(r_hi) else (hi, r_hi)
-                    self._walk(a, r_a, np.sign(a - self.x0))
-            return
-        if self.phase == "walk":
-            if np.sign(r_c) != np.sign(self.r_a):
-                self._refine(self.a, self.r_a, c, r_c)
+        k = self.k
+        if self.phase == "centre":
+            self._centre(r)
+        elif self.phase == "walk":
+            if np.sign(r[k]) != np.sign(self.r_a[k]):
+                self._refine(self.a, self.r_a, c, r)
             elif self.widenings >= MAX_WIDENINGS:
                 self.done = True
-            elif abs(r_c) > abs(self.r_a) and len(self.points) + self.widenings > 1 and not self.reversed:
+            elif abs(r[k]) > abs(self.r_a[k]) and not self.reversed:
                 self.reversed = True         # moving away from the sign change: the other way
-                side = [(x, r) for x, r in self.points if np.sign(x - self.x0) != np.sign(self.direction)]
-                self._walk(*min(side, key=lambda p: abs(p[0] - self.x0)), -self.direction)
+                self._walk(self.x0, self.points[0][1], -self.direction)
             else:
-                self.a, self.r_a = c, r_c
+                self.a, self.r_a = c, r
                 self.step *= WIDEN
                 self.widenings += 1
-            return
-        if abs(r_c) <= abs(self.slope) * self.goal:      # a root within the goal
-            self.x, self.kind, self.done = c, SMOOTH, True
-            return
-        if np.sign(r_c) == np.sign(self.r_b):
-            self.b, self.r_b, self.f_b = c, r_c, r_c
-            self.f_a = 0.5 * self.f_a if self.kept == -1 else self.f_a
-            self.kept = -1
+        elif abs(r[k]) <= abs(self.slope) * self.goal:      # a root within the goal
+            self.x, self.kind, self.done, self.residual = c, SMOOTH, True, r
         else:
-            self.a, self.r_a, self.f_a = c, r_c, r_c
-            self.f_b = 0.5 * self.f_b if self.kept == 1 else self.f_b
-            self.kept = 1
-        self.widths = self.widths[1:] + [abs(self.b - self.a)]
-        self.refinements += 1
-        self._finish_if_narrow(force=self.refinements >= MAX_REFINEMENTS)
+            if np.sign(r[k]) == np.sign(self.r_b[k]):
+                self.b, self.r_b, self.f_b = c, r, r[k]
+                self.f_a = 0.5 * self.f_a if self.kept == -1 else self.f_a
+                self.kept = -1
+            else:
+                self.a, self.r_a, self.f_a = c, r, r[k]
+                self.f_b = 0.5 * self.f_b if self.kept == 1 else self.f_b
+                self.kept = 1
+            self.widths = self.widths[1:] + [abs(self.b - self.a)]
+            self.refinements += 1
+            self._finish_if_narrow(force=self.refinements >= MAX_REFINEMENTS)
 
 
 class Predictor:

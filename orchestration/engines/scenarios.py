@@ -40,7 +40,10 @@ DEFAULT_STOP_TIME = 20.0
 DEFAULT_STEP = 1e-4
 #: Time between written rows when it is a whole number of steps (else every step is written).
 DEFAULT_OUTPUT_INTERVAL = 1e-3
-DEFAULT_MASTER = "gauss-seidel"
+DEFAULT_MASTER = "implicit"
+#: The master of a run with step control when none is given (step control varies the step of an
+#: explicit master; the implicit master keeps its step).
+STEP_CONTROL_MASTER = "gauss-seidel"
 
 
 @dataclass(frozen=True)
@@ -146,7 +149,8 @@ def make_scenario(case: int, controller: str, alpha: Optional[float] = None, **o
     ``"lewis"``, eq. 11) at output redefinition factor `alpha` (default: the case's first, 1).
 
     options: any other field of `Scenario` (``stop_time``, ``step``, ``master``, ``engine``,
-    ``output_interval``, ``overrides``, ``record``, ``step_tolerance``).
+    ``output_interval``, ``overrides``, ``record``, ``step_tolerance``); with ``step_tolerance`` and
+    no ``master``, the master is `STEP_CONTROL_MASTER`.
     Returns the `Scenario`; raises ConfigurationError for an unknown case, controller or engine.
     """
     if case not in CASES:
@@ -156,8 +160,10 @@ def make_scenario(case: int, controller: str, alpha: Optional[float] = None, **o
     engine = options.get("engine", "cosim")
     if engine not in ENGINE_NAMES:
         raise ConfigurationError(f"unknown engine '{engine}' (choose from {', '.join(ENGINE_NAMES)})")
-    if options.get("step_tolerance") is not None and engine != "cosim":
-        raise ConfigurationError("step control applies to the co-simulation engine only")
+    if options.get("step_tolerance") is not None:
+        if engine != "cosim":
+            raise ConfigurationError("step control applies to the co-simulation engine only")
+        options.setdefault("master", STEP_CONTROL_MASTER)
     return Scenario(case, controller, CASES[case].alphas[0] if alpha is None else float(alpha), **options)
 
 

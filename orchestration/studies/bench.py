@@ -8,15 +8,19 @@ One run measures, each timing the median of `Settings.repeats` repeats (fresh FM
   initializing the FMUs or models) is timed apart; ``s_per_sim_s`` is the stepping time, from the
   first result row to the last, divided by the simulated time reached;
 * scaling: the reference scenario at 1x, 2x and 4x its stop time, and at 2x, 1x and 0.5x its step;
-* overhead: the master's cost per communication step against the bare fmpy calls it must make
-  (per instance: fmi2SetReal of the connected inputs, fmi2DoStep, fmi2GetReal of the outputs,
-  through fmpy's bound functions on preallocated buffers, with the values routed), on the
+* overhead: the Gauss-Seidel master's cost per communication step against the bare fmpy calls it
+  must make (per instance: fmi2SetReal of the connected inputs, fmi2DoStep, fmi2GetReal of the
+  outputs, through fmpy's bound functions on preallocated buffers, with the values routed), on the
   stand-in FMUs (`packaging.stand_ins`, almost free to step, so the master's own cost shows)
   and on the project's; also fmpy's high-level ``setReal`` / ``doStep`` / ``getReal`` loop;
+* implicit: the implicit master's cost per communication step against the Gauss-Seidel master's on
+  the reference scenario (``implicit_over_gauss_seidel``), with its work per step: holder (plant)
+  steps, follower (controller) steps and evaluations, and the share of its stepping time spent in
+  fmi2GetFMUstate / fmi2SetFMUstate / fmi2FreeFMUstate (``state_share``, under cProfile);
 * right-hand sides, in microseconds per call: ``ArmModel.derivative``, ``ArmModel.mass_and_bias``
   (the generated closed-form M(q) and C(q, qdot) qdot), each controller law's torque and weight
   derivative (``torque_and_derivative``);
-* profile: cProfile of a short co-simulation of the reference scenario, split into the plant's,
+* profile: cProfile of a short co-simulation of the reference scenario (Gauss-Seidel), split into the plant's,
   the controller's and the trajectory's doStep, the fmpy/binary layer around them, get/set,
   writing results, the loop itself and the set-up;
 * ``--reproduce``: wall time of ``flexarm reproduce`` in a fresh process;
@@ -51,6 +55,7 @@ from fmpy.fmi2 import fmi2True
 
 from flexarm.orchestration.cosim import master
 from flexarm.orchestration.cosim.fmu_unit import FmuUnit
+from flexarm.orchestration.cosim.implicit_master import IMPLICIT
 from flexarm.orchestration.cosim.progress import NoProgress
 from flexarm.orchestration.cosim.system import plan_system
 from flexarm.orchestration.engines.runner import ENGINES, ResultSink, find_fmus
@@ -66,19 +71,22 @@ class Settings:
     diverging_stop_time: float  # s, stop time of the diverging scenario, if it does not diverge
     overhead_steps: int         # communication steps of the stand-in overhead runs
     overhead_time: float        # s, simulated time of the project-FMU overhead runs
+    implicit_time: float        # s, simulated time of the implicit master's cost runs
     profile_time: float         # s, simulated time of the profiled run
     rhs_seconds: float          # s, least time per repeat of a right-hand-side timing
     repeats: int
 
 
 FULL = Settings(stop_time=0.1, diverging_stop_time=1.0, overhead_steps=2000, overhead_time=0.02,
-                profile_time=0.05, rhs_seconds=0.2, repeats=3)
+                implicit_time=0.05, profile_time=0.05, rhs_seconds=0.2, repeats=3)
 QUICK = Settings(stop_time=0.004, diverging_stop_time=0.1, overhead_steps=200, overhead_time=0.002,
-                 profile_time=0.004, rhs_seconds=0.02, repeats=1)
+                 implicit_time=0.002, profile_time=0.004, rhs_seconds=0.02, repeats=1)
 
 #: The reference scenario runs its whole stop time; the other diverges early (case 1 with the tip output).
+#: Both with the default master; the overhead and profile runs follow the Gauss-Seidel master.
 REFERENCE = make_scenario(1, "proposed", 0.0)
 DIVERGING = make_scenario(1, "proposed", 1.0)
+GAUSS_SEIDEL = "gauss-seidel"
 SCENARIOS = (REFERENCE, DIVERGING)
 STOP_TIME_FACTORS = (1, 2, 4)
 STEP_FACTORS = (2.0, 1.0, 0.5)
@@ -152,7 +160,8 @@ def time_run(scenario: Scenario, fmus: Dict[str, Path], work_dir: Path) -> Dict[
     stepping = (sink.last - sink.began) if sink.rows else math.nan
     return {"scenario": scenario.name, "engine": scenario.engine, "stop_time": scenario.stop_time,
             "step": scenario.step, "status": outcome.status, "t_end": outcome.t_end,
-            "macro_steps": outcome.macro_steps, "setup_s": sink.began - t0 if sink.began else math.nan,
+            "macro_steps": outcome.macro_steps, "iteration": outcome.iteration,
+            "setup_s": sink.began - t0 if sink.began else math.nan,
             "stepping_s": stepping, "wall_s": total,
             "s_per_sim_s": stepping / simulated if simulated > 0 else math.nan,
             "us_per_step": stepping / outcome.macro_steps * 1e6 if outcome.macro_steps else math.nan}
@@ -233,7 +242,7 @@ def master_overhead(scenario: Scenario, fmus, n_steps: int, repeats: int, work_d
     calls and fmpy's high-level API, on fresh instances each, for the first n_steps of `scenario`."""
     scenario = replace(scenario, stop_time=n_steps * scenario.step)
     h = scenario.step
-    if scenario.master != "gauss-seidel":
+    if scenario.master != GAUSS_SEIDEL:
         raise ValueError("the bare loops follow the Gauss-Seidel master")
     run = median_of(repeats, lambda: time_run(scenario, fmus, work_dir), "stepping_s")
 
@@ -245,6 +254,33 @@ def master_overhead(scenario: Scenario, fmus, n_steps: int, repeats: int, work_d
     ours = run["us_per_step"]
     return {"steps": n_steps, "status": run["status"], "master_us_per_step": ours, "bare_fmpy_us_per_step": bare,
             "fmpy_api_us_per_step": api, "master_over_bare": ours / bare, "fmpy_api_over_bare": api / bare}
+
+
+# -- the implicit master -----------------------------------------------------------------------------
+
+def implicit_cost(scenario: Scenario, fmus, repeats: int, work_dir: Path) -> Dict[str, object]:
+    """Microseconds per communication step of the implicit and the Gauss-Seidel master on `scenario`,
+    their ratio, the implicit master's work per step and the share of its stepping time (under
+    cProfile) spent getting, setting and freeing FMU states."""
+    runs = {m: median_of(repeats, lambda m=m: time_run(replace(scenario, master=m), fmus, work_dir), "stepping_s")
+            for m in (GAUSS_SEIDEL, IMPLICIT)}
+    implicit, gauss_seidel = runs[IMPLICIT], runs[GAUSS_SEIDEL]
+    stats = implicit["iteration"]
+    profiler = cProfile.Profile()
+    profiler.enable()
+    try:
+        profiled = time_run(replace(scenario, master=IMPLICIT), fmus, work_dir)
+    finally:
+        profiler.disable()
+    stats_of_profile = pstats.Stats(profiler).stats
+    state_s = sum(_cumulative(stats_of_profile, "fmpy/fmi2.py", f) for f in
+                  ("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate"))
+    return {"scenario": scenario.name, "steps": implicit["macro_steps"],
+            "status": {m: r["status"] for m, r in runs.items()},
+            "gauss_seidel_us_per_step": gauss_seidel["us_per_step"], "implicit_us_per_step": implicit["us_per_step"],
+            "implicit_over_gauss_seidel": implicit["us_per_step"] / gauss_seidel["us_per_step"],
+            **{key: stats[key] for key in ("holder_steps_per_step", "follower_steps_per_step", "evaluations_per_step")},
+            "state_share": state_s / profiled["stepping_s"] if profiled["stepping_s"] > 0 else None}
 
 
 # -- right-hand sides ------------------------------------------------------------------------------
@@ -374,14 +410,18 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
             say(f"{engine} runs")
             runs[engine] = engine_runs(engine, settings, fmus, work_dir, missing)
         say("master overhead")
-        overhead = {"stand_ins": master_overhead(REFERENCE, stand_ins, settings.overhead_steps, settings.repeats,
+        gauss_seidel = replace(REFERENCE, master=GAUSS_SEIDEL)
+        overhead = {"stand_ins": master_overhead(gauss_seidel, stand_ins, settings.overhead_steps, settings.repeats,
                                                  work_dir),
-                    "project": master_overhead(REFERENCE, fmus, round(settings.overhead_time / REFERENCE.step),
+                    "project": master_overhead(gauss_seidel, fmus, round(settings.overhead_time / REFERENCE.step),
                                                settings.repeats, work_dir)}
+        say("implicit master")
+        implicit = implicit_cost(replace(REFERENCE, stop_time=settings.implicit_time), fmus, settings.repeats,
+                                 work_dir)
         say("right-hand sides")
         rhs = rhs_costs(settings.rhs_seconds, settings.repeats)
         say("profile")
-        profile = profile_step(replace(REFERENCE, stop_time=settings.profile_time), fmus, work_dir)
+        profile = profile_step(replace(gauss_seidel, stop_time=settings.profile_time), fmus, work_dir)
         reproduce_s = time_reproduce(fmu_dir, work_dir, missing) if reproduce else None
     mono, cosim = _reference(runs["monolithic"]), _reference(runs["cosim"])
     report = {
@@ -392,9 +432,11 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
         "cosim_s_per_sim_s": cosim,
         "cosim_over_mono": cosim / mono if mono and cosim else None,
         "overhead_over_bare_fmpy": {name: o["master_over_bare"] for name, o in overhead.items()},
+        "implicit_over_gauss_seidel": implicit["implicit_over_gauss_seidel"],
         "rhs_us": rhs,
         "runs": runs,
         "overhead": overhead,
+        "implicit": implicit,
         "profile": profile,
         "missing": missing,
     }
@@ -435,6 +477,12 @@ def format_report(report: Dict[str, object]) -> str:
         lines.append(f"{name:<26} {o['steps']:>6} {_g(o['master_us_per_step']):>10} "
                      f"{_g(o['bare_fmpy_us_per_step']):>13} {_g(o['fmpy_api_us_per_step']):>12} "
                      f"{_g(o['master_over_bare']):>12}")
+    i = report["implicit"]
+    lines += ["", f"implicit master on {i['scenario']}, {i['steps']} steps: {_g(i['implicit_us_per_step'])} us/step, "
+                  f"Gauss-Seidel {_g(i['gauss_seidel_us_per_step'])} us/step: implicit/gauss-seidel "
+                  f"{_g(i['implicit_over_gauss_seidel'])}; per step {_g(i['holder_steps_per_step'])} plant steps, "
+                  f"{_g(i['follower_steps_per_step'])} controller steps, {_g(i['evaluations_per_step'])} controller "
+                  f"evaluations; FMU state get/set/free {100 * (i['state_share'] or 0.0):.0f} % of its stepping time"]
     lines += ["", "right-hand side, us per call"]
     lines += [f"  {name:<44} {_g(us):>8}" for name, us in report["rhs_us"].items()]
     p = report["profile"]

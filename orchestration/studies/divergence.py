@@ -7,7 +7,7 @@ Two pieces of evidence are weighed for a run that diverged in co-simulation:
   arm is unstable whatever the coupling;
 * the loop eigenvalue estimate lambda_max of the closed loop against the communication step h:
   holding a signal over a step is like explicit Euler on that loop, which is unstable when
-  h > 2 / |lambda_max|.
+  h > 2 / |lambda_max| (an explicit master's hold; the implicit master's is not explicit Euler).
 
 Verdicts, each with the reason in words:
 
@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from typing import Dict, Optional
 
+from flexarm.orchestration.cosim.implicit_master import IMPLICIT
 from flexarm.orchestration.engines.early_divergence import stability_step_limit
 from flexarm.orchestration.errors import COMPLETED, DIVERGED
 
@@ -46,8 +47,11 @@ def classify(cosim: Dict[str, object], monolithic: Optional[Dict[str, object]],
     """
     step, t_cosim = float(cosim["step"]), float(cosim["t_end"])
     limit = stability_step_limit(eigenvalue)
-    unstable_hold = limit is not None and step > limit
-    if limit is None:
+    implicit = cosim.get("master") == IMPLICIT
+    unstable_hold = limit is not None and step > limit and not implicit
+    if implicit:
+        hold = "the implicit master holds the inputs consistent with each step's end, not those of its start"
+    elif limit is None:
         hold = "no loop eigenvalue estimate"
     else:
         hold = (f"step h = {step:g} s {'>' if unstable_hold else '<='} 2/|lambda_max| = {limit:.3g} s "

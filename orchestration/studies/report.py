@@ -301,6 +301,23 @@ def _unfinished_section(entries: Sequence[Entry]) -> List[str]:
     return lines
 
 
+def _explicit_section(entries: Sequence[Entry]) -> List[str]:
+    """What the explicit masters (the inputs held over each step) do on each case, beside the runs above."""
+    rows = [(e["name"], run) for e in entries for _, run in sorted((e.get("explicit") or {}).items())]
+    if not rows:
+        return []
+    lines = ["", "## The same runs with the explicit masters", "",
+             "The torque held over each step at its value from the step's start (Jacobi, Gauss-Seidel), where the "
+             "runs above hold the one consistent with the step's end:", "",
+             "| run | master | status | t_end (s) | rms tip error (rad) | tail max tip error (rad) | message |",
+             "|---|---|---|---|---|---|---|"]
+    for name, run in rows:
+        message = str(run.get("message") or "").replace("|", "/")
+        lines.append(f"| [{name}]({run['results_csv']}) | {run['master']} | {run['status']} | {_fmt(run.get('t_end'))} "
+                     f"| {_fmt(run.get('rms_tip_error'))} | {_fmt(run.get('tail_max_tip_error'))} | {message} |")
+    return lines
+
+
 def _claims_section(claims: Sequence[Mapping[str, object]]) -> List[str]:
     lines = []
     for c in claims:
@@ -322,7 +339,7 @@ def render(summary: Mapping[str, object]) -> str:
     settings, entries = summary["settings"], summary["scenarios"]
     lines = ["# Reproduction of section 5 (Tang, Sun, Sun, Hu, IJCAS 2006)", "",
              f"Co-simulation runs to t = {settings['stop_time']:g} s with communication step "
-             f"{settings['step']:g} s. Errors and torques are given per link (link 1 / link 2); "
+             f"{settings['step']:g} s, {settings['master']} master. Errors and torques are given per link (link 1 / link 2); "
              "tip error = y_d - y_tip with the true tip angle y_tip = theta + d / l; tail = last quarter of "
              "the run; t_invalid = first time |d|/l passed the small-deflection bound of the model.", "",
              "## Metrics", ""] + _metrics_table(entries)
@@ -330,6 +347,7 @@ def render(summary: Mapping[str, object]) -> str:
     if monolithic:
         lines += ["", "Monolithic runs (the loop as one ODE under a stiff solver, no sample-and-hold) of the "
                   "scenarios whose co-simulation did not complete:", ""] + _metrics_table(monolithic)
+    lines += _explicit_section(entries)
     lines += ["", "## Claims of the paper against this run", "",
               "Verdicts are computed from the numbers above: a claim is not reproduced when a run contradicts "
               "it, not assessable when a run cannot show it (it diverged, or ended before the desired "

@@ -4,12 +4,15 @@ Figs. 2-9 and a report that sets the paper's claims beside the measured numbers.
 Layout of the output directory DIR:
 
 * ``DIR/<scenario>/results.csv``, ``metrics.json``: each run of `scenarios.paper_scenarios`
-  (co-simulation), and for a run that diverged ``DIR/<scenario>/monolithic/`` (the same scenario
-  under the monolithic engine, when that engine is installed);
+  (co-simulation, the default master), for a run that diverged ``DIR/<scenario>/monolithic/`` (the
+  same scenario under the monolithic engine, when that engine is installed), and
+  ``DIR/<scenario>/<master>/`` the same scenario with each explicit master (`EXPLICIT_MASTERS`),
+  so the report shows what the coupling does;
 * ``DIR/fig2.png`` .. ``fig9.png`` (`figures`), ``DIR/report.md`` (`report`);
 * ``DIR/metrics.json``: {"settings", "scenarios": [per run: its metrics, ``results_csv`` relative
   to DIR, ``t_rest``, ``deflection``, ``zeros`` and, if it diverged, ``divergence`` (with the
-  monolithic run's metrics, ``t_rest`` and ``deflection``)], "claims"}.
+  monolithic run's metrics, ``t_rest`` and ``deflection``) and ``explicit`` (per explicit master,
+  its run's `EXPLICIT_SUMMARY`)], "claims"}.
 
 The runs go to a pool of worker processes started with "spawn", so each loads its own FMUs
 (pythonfmu keeps one Python state per process); the FMU files are found or built once, before.
@@ -31,6 +34,7 @@ from typing import Dict, List, Mapping, Optional
 
 import numpy as np
 
+from flexarm.orchestration.cosim.master import MASTERS as EXPLICIT_MASTERS
 from flexarm.orchestration.engines.results_file import read_results
 from flexarm.orchestration.engines.runner import METRICS_JSON, RESULTS_CSV, run_scenario, write_json
 from flexarm.orchestration.engines.scenarios import DEFAULT_STEP, DEFAULT_STOP_TIME, Scenario, paper_scenarios
@@ -46,6 +50,9 @@ MONOLITHIC_MODULE = "flexarm.orchestration.engines.monolithic"
 #: What the summary keeps of the monolithic run's metrics (all of them are in its own metrics.json).
 MONOLITHIC_SUMMARY = ("engine", "status", "t_end", "stop_time", "step", "message", "t_invalid", "rms_tip_error",
                       "tail_max_tip_error", "tail_max_output_error", "peak_torque", "peak_mode", "wall_time_s")
+#: What the summary keeps of the runs with the explicit masters.
+EXPLICIT_SUMMARY = ("master", "status", "t_end", "message", "rms_tip_error", "tail_max_tip_error", "peak_torque",
+                    "wall_time_s")
 #: Status of a scenario that was never run (the batch was interrupted before it started).
 CLI_DESCRIPTION = ("Run every case of the paper's section 5 in parallel processes (DIR/<run>/results.csv and "
                    "metrics.json), examine each run that diverges (monolithic run, loop eigenvalue against the "
@@ -57,7 +64,7 @@ HEARTBEAT_S = 60.0
 
 # ---- work done in the worker processes ---------------------------------------------------------------
 _started = None  # in a worker: the queue on which it announces each task it starts
-RUN, EVIDENCE = "run", "evidence"
+RUN, EVIDENCE, EXPLICIT = "run", "evidence", "explicit"
 
 
 def _task_label(kind: str, name: str) -> str:
@@ -75,6 +82,22 @@ def _init_worker(started) -> None:
 def _cosim_task(scenario: Scenario, out_dir: Path, fmus: Mapping[str, Path]) -> Dict[str, object]:
     _started.put(_task_label(RUN, scenario.name))
     return run_scenario(scenario, out_dir, fmus=fmus, quiet=True)
+
+
+def _explicit_task(scenario: Scenario, master: str, out_dir: Path, fmus: Mapping[str, Path]) -> Dict[str, object]:
+    _started.put(_task_label(f"{EXPLICIT} {master}", scenario.name))
+    return explicit_entry(scenario.name, master, run_scenario(replace(scenario, master=master), out_dir / master,
+                                                              fmus=fmus, quiet=True))
+
+
+def explicit_entry(name: str, master: str, metrics: Mapping[str, object]) -> Dict[str, object]:
+    """The summary of the run of scenario `name` with the explicit master `master`."""
+    return {**{k: metrics.get(k) for k in EXPLICIT_SUMMARY},
+            "results_csv": Path(name, master, RESULTS_CSV).as_posix()}
+
+
+def _explicit_masters(scenario: Scenario) -> List[str]:
+    return [m for m in EXPLICIT_MASTERS if m != scenario.master]
 
 
 def _evidence_task(scenario: Scenario, cosim: Dict[str, object], out_dir: Path,
@@ -158,13 +181,17 @@ def run_all(scenarios: List[Scenario], out_dir: Path, fmus: Mapping[str, Path], 
 
 
 def _collect(pool, scenarios, out_dir, fmus, entries, started, progress) -> None:
-    """The body of `run_all`: submit, wait, record, submit the evidence of diverged runs."""
+    """The body of `run_all`: submit (the runs with the default master first, then those with the
+    explicit masters), wait, record, submit the evidence of diverged runs."""
     by_name = {s.name: s for s in scenarios}
     pending: Dict[futures.Future, tuple] = {}
     begun, ended = set(), set()  # task labels announced by the workers, and those whose result came
     interrupted = False
     for s in scenarios:
         pending[pool.submit(_cosim_task, s, out_dir / s.name, fmus)] = (RUN, s.name)
+    for s in scenarios:
+        for m in _explicit_masters(s):
+            pending[pool.submit(_explicit_task, s, m, out_dir / s.name, fmus)] = (f"{EXPLICIT} {m}", s.name)
     total = len(pending)
     done = 0
 
@@ -189,12 +216,15 @@ def _collect(pool, scenarios, out_dir, fmus, entries, started, progress) -> None
             done += 1
             ended.add(_task_label(kind, name))
             if kind == RUN:
-                entries[name] = result
+                entries[name] = {**result, "explicit": entries[name].get("explicit", {})}
                 line = f"{name}: {result['status']} at t = {result['t_end']:g} s"
                 if result["status"] == DIVERGED and not interrupted:
                     pending[pool.submit(_evidence_task, by_name[name], result, out_dir / name, fmus)] = \
                         (EVIDENCE, name)
                     total += 1
+            elif kind.startswith(EXPLICIT):
+                entries[name].setdefault("explicit", {})[result["master"]] = result
+                line = f"{name} ({result['master']}): {result['status']} at t = {result['t_end']:g} s"
             else:
                 entries[name]["divergence"] = result
                 line = f"{name}: divergence classified '{result['classification']}'"
@@ -241,6 +271,9 @@ def stored_runs(scenarios: List[Scenario], out_dir: Path) -> Dict[str, Dict[str,
                                      f"not {s.stop_time:g} s and {s.step:g} s: pass its --stop-time and --step")
         if entry["status"] == DIVERGED:
             entry["divergence"] = divergence_evidence(s, entry, out_dir / s.name, None)
+        entry["explicit"] = {m: explicit_entry(s.name, m, json.loads(path.read_text()))
+                             for m in _explicit_masters(s)
+                             for path in [out_dir / s.name / m / METRICS_JSON] if path.is_file()}
         entries[s.name] = entry
     return entries
 
@@ -277,7 +310,8 @@ def reproduce(out_dir: Path, fmus: Optional[Mapping[str, Path]], *, stop_time: f
         if monolithic.get("available") and (out_dir / monolithic["results_csv"]).is_file():
             monolithic.update(deflection_evidence(out_dir / monolithic["results_csv"]))
         summary_entries.append(entry)
-    summary = {"settings": {"stop_time": stop_time, "step": step, "workers": workers},
+    summary = {"settings": {"stop_time": stop_time, "step": step, "workers": workers,
+                            "master": scenarios[0].master},
                "scenarios": summary_entries, "claims": report.assess_claims(summary_entries)}
     write_json(out_dir / SUMMARY_JSON, summary)
     for path in figures.draw_all(summary_entries, out_dir):

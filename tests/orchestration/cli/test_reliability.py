@@ -24,7 +24,7 @@ from flexarm.orchestration import cli
 from flexarm.orchestration.cli import exit_codes
 from flexarm.orchestration.cosim.recorder import CsvRecorder
 from flexarm.orchestration.engines.runner import METRICS_JSON, RESULTS_CSV, find_fmus, run_scenario, write_json
-from flexarm.orchestration.engines.scenarios import make_scenario
+from flexarm.orchestration.engines.scenarios import STEP_CONTROL_MASTER, make_scenario
 from flexarm.orchestration.errors import DIVERGED, FAILED, ConfigurationError
 from flexarm.orchestration.packaging.stand_ins import stand_in_dir
 
@@ -244,8 +244,9 @@ def _assert_kept_up_to_the_end(out_dir: Path, metrics, stop_time: float):
 
 
 def test_blown_up_gains_end_the_run_as_diverged_with_its_rows(fmu_dir, tmp_path):
-    scenario = make_scenario(1, "proposed", 0.0, stop_time=0.05, overrides=(("controller.Kp[1]", "1e6"),
-                                                                            ("controller.Kp[2]", "1e6")))
+    """A 1e6 N m relay held over each step by an explicit master (the implicit one slides on it)."""
+    scenario = make_scenario(1, "proposed", 0.0, stop_time=0.05, master="gauss-seidel",
+                             overrides=(("controller.Kp[1]", "1e6"), ("controller.Kp[2]", "1e6")))
     metrics = run_scenario(scenario, tmp_path, fmus=fmu_dir)
     assert metrics["status"] in (DIVERGED, FAILED), metrics["message"]
     _assert_kept_up_to_the_end(tmp_path, metrics, scenario.stop_time)
@@ -296,7 +297,9 @@ def stand_ins(loop_fmus, tmp_path_factory):
 
 
 def _stand_in_run(stand_ins, out_dir, step, **options):
+    """A short stand-in run, with the master of step control also at fixed steps (for comparisons)."""
     options.setdefault("output_interval", 1e-2)
+    options.setdefault("master", STEP_CONTROL_MASTER)
     scenario = make_scenario(1, "proposed", stop_time=0.2, step=step, **options)
     return run_scenario(scenario, out_dir, fmus=stand_ins), read_csv(out_dir / RESULTS_CSV)
 

@@ -63,7 +63,7 @@ def test_package_is_reproducible(case2, fmu_dir, tmp_path):
 def test_package_read_back_is_the_scenario_system(case2, fmu_dir, tmp_path):
     scenario, ssp = case2
     system = read_ssp_system(ssp, tmp_path / "unzipped")
-    assert (system.stop_time, system.step, system.master, system.output_interval) == (0.5, STEP, "gauss-seidel", 1e-3)
+    assert (system.stop_time, system.step, system.master, system.output_interval) == (0.5, STEP, "implicit", 1e-3)
     assert system.scenario == {"case": "2", "controller": "proposed", "alpha": "0.8"}
     from_ssp, direct = plan_system(system.spec), plan_system(scenario.system(fmu_dir))
     assert sorted(from_ssp.columns) == sorted(direct.columns)

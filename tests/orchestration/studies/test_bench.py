@@ -40,6 +40,7 @@ def test_report_has_every_figure(quick_bench):
     else:
         assert _positive(report["mono_s_per_sim_s"]) and _positive(report["cosim_over_mono"])
     assert set(report["overhead_over_bare_fmpy"]) == {"stand_ins", "project"}
+    assert _positive(report["implicit_over_gauss_seidel"])
     assert all(_positive(v) for v in report["overhead_over_bare_fmpy"].values())
     assert {"ArmModel.derivative", "ArmModel.mass_and_bias", "ProposedLaw.torque_and_derivative",
             "LewisLaw.torque_and_derivative"} <= set(report["rhs_us"])
@@ -71,6 +72,14 @@ def test_overhead_and_profile_are_consistent(quick_bench):
             assert _positive(overhead[key]), key
         assert overhead["master_over_bare"] == pytest.approx(
             overhead["master_us_per_step"] / overhead["bare_fmpy_us_per_step"])
+    implicit = report["implicit"]
+    assert implicit["status"] == {"gauss-seidel": "completed", "implicit": "completed"}
+    assert implicit["implicit_over_gauss_seidel"] == pytest.approx(
+        implicit["implicit_us_per_step"] / implicit["gauss_seidel_us_per_step"])
+    # every step steps the plant and the controller at least once; the first one also differentiates
+    assert implicit["holder_steps_per_step"] > 1.0 and implicit["follower_steps_per_step"] >= 1.0
+    assert implicit["evaluations_per_step"] > 0 and 0.0 < implicit["state_share"] < 1.0
+    assert "implicit/gauss-seidel" in stdout
     profile = report["profile"]
     parts = profile["parts_s"]
     assert {"plant doStep", "controller doStep", "trajectory doStep", "master loop itself"} <= set(parts)
