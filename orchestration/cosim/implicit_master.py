@@ -56,7 +56,7 @@ from __future__ import annotations
 import ctypes
 import math
 from dataclasses import dataclass
-from typing import ClassVar, Dict, List, Sequence
+from typing import ClassVar, Dict, List, Optional, Sequence
 
 import numpy as np
 from fmpy.fmi1 import FMICallException
@@ -135,26 +135,32 @@ class _Feedthrough:
     def __init__(self, port: Port, sources: Sequence[int], targets: Sequence[int], view: np.ndarray):
         self.port, self.view = port, view
         inputs = [(port.in_vr[i], j) for i, j in port.feeds if j in set(sources)]
-        self.sources = [j for _, j in inputs]
-        self.targets = [j for j in targets if port.offset <= j < port.offset + port.n_out]
-        self.in_vr = (ctypes.c_uint * len(inputs))(*[vr for vr, _ in inputs])
-        self.in_buf = (ctypes.c_double * len(inputs))()
-        self.in_view = np.ctypeslib.as_array(self.in_buf) if inputs else np.zeros(0)
-        self.out_vr = (ctypes.c_uint * len(self.targets))(*[port.out_vr[j - port.offset] for j in self.targets])
-        self.out_buf = (ctypes.c_double * len(self.targets))()
-        self.out_view = np.ctypeslib.as_array(self.out_buf) if self.targets else np.zeros(0)
+        self.sources = np.array([j for _, j in inputs], int)
+        self.targets = np.array([j for j in targets if port.offset <= j < port.offset + port.n_out], int)
+        self.n_in, self.n_out = len(self.sources), len(self.targets)
+        self.in_vr = (ctypes.c_uint * self.n_in)(*[vr for vr, _ in inputs])
+        self.in_buf = (ctypes.c_double * self.n_in)()
+        self.in_view = np.ctypeslib.as_array(self.in_buf) if self.n_in else np.zeros(0)
+        self.out_vr = (ctypes.c_uint * self.n_out)(*[port.out_vr[j - port.offset] for j in self.targets])
+        self.out_buf = (ctypes.c_double * self.n_out)()
+        self.out_view = np.ctypeslib.as_array(self.out_buf) if self.n_out else np.zeros(0)
+
+    def set_inputs(self) -> None:
+        if self.n_in:
+            self.in_view[:] = self.view[self.sources]
+            try:
+                self.port.set_real(self.port.component, self.in_vr, self.n_in, self.in_buf)
+            except FMICallException as e:
+                raise StepFault(self.port, e) from None
 
     def __call__(self) -> None:
-        port = self.port
-        try:
-            if self.sources:
-                self.in_view[:] = self.view[self.sources]
-                port.set_real(port.component, self.in_vr, len(self.sources), self.in_buf)
-            if self.targets:
-                port.get_real(port.component, self.out_vr, len(self.targets), self.out_buf)
-        except FMICallException as e:
-            raise StepFault(port, e) from None
-        self.view[self.targets] = self.out_view
+        self.set_inputs()
+        if self.n_out:
+            try:
+                self.port.get_real(self.port.component, self.out_vr, self.n_out, self.out_buf)
+            except FMICallException as e:
+                raise StepFault(self.port, e) from None
+            self.view[self.targets] = self.out_view
 
 
 class _ImplicitRun:
@@ -168,7 +174,7 @@ class _ImplicitRun:
                                         for p in ports])
         owner = {j: i for i, p in enumerate(ports) for j in range(p.offset, p.offset + p.n_out)}
         self.nominal = np.array([_nominal(ports[owner[j]], j) for j in torn.interface])
-        self.interface, self.probes = list(torn.interface), list(torn.probes)
+        self.interface, self.probes = np.array(torn.interface, int), np.array(torn.probes, int)
         varying = set(torn.probes) | {j for j, i in owner.items() if i in torn.followers}
         needed = set(torn.interface) | {j for i in torn.followers for _, j in ports[i].feeds}
         self.feedthrough = [_Feedthrough(ports[i], sorted(varying), sorted(needed), self.view)
@@ -255,7 +261,7 @@ class _ImplicitRun:
                     break
                 if correction <= 1.0:
                     ctypes.memmove(self.row, self.base_row, self.nbytes)
-                    self._step_trailing(U, t)
+                    self._step_trailing(U, t, before=self.view[self.interface].copy())
                     continue
                 if sweeps >= MAX_SWEEPS:
                     self.unconverged += 1
@@ -301,14 +307,12 @@ class _ImplicitRun:
             except FMICallException as e:
                 raise StepFault(port, e) from None
 
-    def _step_trailing(self, U: np.ndarray, t: float) -> None:
+    def _step_trailing(self, U: np.ndarray, t: float, before: Optional[np.ndarray] = None) -> None:
         """Step the trailing followers from t with their inputs from the row, U held (set back first
-        if they had stepped in this step); the first time in a step, measure their drift."""
-        if not self.trailed:
-            self._set_trailing_inputs()
-            before = self.view[self.interface].copy()
+        if they had stepped in this step). before: their interface outputs at the same inputs with
+        their state from the step's start, if known: the drift is measured from it."""
         self._sweep(U, self.torn.trailing, t, restore=self.trailed)
-        if not self.trailed:
+        if before is not None:
             smooth = self.drifting & ~self.solver.switching
             self.drift = np.where(smooth, self.view[self.interface] - before, 0.0)
         self.follower_steps += len(self.torn.trailing)
@@ -367,7 +371,7 @@ class _ImplicitRun:
             self.stale = False
         ctypes.memmove(self.row, self.base_row, self.nbytes)
         for evaluate in self.feedthrough:
-            evaluate()
+            evaluate.set_inputs()
         self.view[self.interface] = U
         self.predictor.accept(consistent)
         self.switching_steps += bool(self.solver.switching.any())

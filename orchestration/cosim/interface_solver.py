@@ -37,6 +37,7 @@ moves. Each call of `evaluate` is one *evaluation* (counted). Per component k of
 """
 from __future__ import annotations
 
+import math
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -80,6 +81,7 @@ class InterfaceSolver:
         self.switching = np.zeros(n, bool)
         self.evaluations = self.jacobians = 0
         self._evaluate: Evaluate = lambda U: U
+        self._inverse: Tuple[object, np.ndarray] = (None, np.zeros((0, 0)))
 
     def tolerance(self, U: np.ndarray) -> np.ndarray:
         return self.atol + self.rtol * np.abs(U)
@@ -175,11 +177,13 @@ class InterfaceSolver:
         return U, r, []
 
     def _newton_step(self, r: np.ndarray, smooth: np.ndarray) -> np.ndarray:
-        J = np.eye(self.n)[np.ix_(smooth, smooth)] - self.dG[np.ix_(smooth, smooth)]
-        try:
-            return -np.linalg.solve(J, r[smooth])
-        except np.linalg.LinAlgError:
-            return -np.linalg.lstsq(J, r[smooth], rcond=None)[0]
+        """-J^-1 r on the smooth components, J = I - dG/dU there (its inverse kept while dG/dU and the
+        smooth components stay the same)."""
+        key = (self.jacobians, smooth.tobytes())
+        if self._inverse[0] != key:
+            J = np.eye(smooth.size) - self.dG[np.ix_(smooth, smooth)]
+            self._inverse = (key, np.linalg.pinv(J))
+        return -(self._inverse[1] @ r[smooth])
 
     # -- search of the switching components ------------------------------------------------------------
     def _search(self, U: np.ndarray, r: Optional[np.ndarray], components: np.ndarray, widths: np.ndarray,
@@ -198,16 +202,16 @@ class InterfaceSolver:
             bracket = _Bracket(int(k), float(U[k]), r, float(widths[k]), float(goal[k]), self._slope(k), expected)
             trial, r_trial = U.copy(), r
             while not bracket.done:
-                trial = U.copy()
                 trial[k] = bracket.next_point()
                 r_trial = self._residual(trial)
-                if not np.all(np.isfinite(r_trial)):
+                if not math.isfinite(r_trial.sum()):
                     break
                 bracket.update(float(trial[k]), r_trial)
             self.switching[k] = bracket.kind == JUMP
+            evaluated_there = float(trial[k]) == bracket.x
             U = U.copy()
             U[k] = bracket.x
-            r = bracket.residual if bracket.residual is not None else (r_trial if trial[k] == U[k] else None)
+            r = bracket.residual if bracket.residual is not None else (r_trial if evaluated_there else None)
             if self.switching[k]:
                 if k in last:
                     self._learn_coupling(k, last[k], U, goal)
@@ -219,12 +223,18 @@ class InterfaceSolver:
         update): the jump lies where U_k + sum_j B_kj U_j is constant, so two locations L, L' give
         dL_k + B_k . dL_others = 0. Only when the others moved by several times their goal (else the
         locations' own error dominates)."""
-        others = np.flatnonzero(np.arange(self.n) != k)
-        moved = (located - previous)[others]
-        if others.size == 0 or np.max(np.abs(moved) / goal[others]) < COUPLING_EVIDENCE:
+        moved = located - previous
+        moved[k] = 0.0
+        norm2 = float(moved @ moved)
+        if norm2 == 0.0 or float(np.max(np.abs(moved) / goal)) < COUPLING_EVIDENCE:
             return
-        mismatch = located[k] - previous[k] + self.coupling[k, others] @ moved
-        self.coupling[k, others] -= mismatch * moved / (moved @ moved)
+        mismatch = float(located[k] - previous[k] + self.coupling[k] @ moved)
+        self.coupling[k] -= mismatch * moved / norm2
+
+
+def _sign(x: float) -> int:
+    return int(x > 0) - int(x < 0)
+
 
 class _Bracket:
     """The search of one switching component k along U_k (`InterfaceSolver._search`): a state machine
@@ -255,7 +265,7 @@ class _Bracket:
         if r0[self.k] == 0.0:
             self.kind, self.done, self.residual = SMOOTH, True, r0
         else:
-            self._walk(self.x0, r0, -np.sign(r0[self.k] * self.slope))
+            self._walk(self.x0, r0, -_sign(r0[self.k] * self.slope))
 
     def _walk(self, a: float, r_a: np.ndarray, direction: float) -> None:
         """Walk from the point a already met in `direction`, steps growing by `WIDEN`, the first one
@@ -303,7 +313,7 @@ class _Bracket:
         if self.phase == "centre":
             self._centre(r)
         elif self.phase == "walk":
-            if np.sign(r[k]) != np.sign(self.r_a[k]):
+            if _sign(r[k]) != _sign(self.r_a[k]):
                 self._refine(self.a, self.r_a, c, r)
             elif self.widenings >= MAX_WIDENINGS:
                 self.done = True
@@ -317,7 +327,7 @@ class _Bracket:
         elif abs(r[k]) <= abs(self.slope) * self.goal:      # a root within the goal
             self.x, self.kind, self.done, self.residual = c, SMOOTH, True, r
         else:
-            if np.sign(r[k]) == np.sign(self.r_b[k]):
+            if _sign(r[k]) == _sign(self.r_b[k]):
                 self.b, self.r_b, self.f_b = c, r, r[k]
                 self.f_a = 0.5 * self.f_a if self.kept == -1 else self.f_a
                 self.kept = -1
