@@ -184,7 +184,7 @@ class _ImplicitRun:
         self.solver = InterfaceSolver(n, coupling.rtol, coupling.atol, self.nominal)
         self.predictor = Predictor(n)
         self.S = np.zeros((len(torn.probes), n))
-        self.sensitivities_due = True
+        self.sensitivities_due = n > 0
         self.stale = False          # the sensed instances are not at the base (after finite differences)
         self.trailed = False        # the trailing followers have stepped in this step
         self.drift = np.zeros(n)    # of the interface outputs owned by trailing followers, over a step
@@ -267,8 +267,8 @@ class _ImplicitRun:
                     self.unconverged += 1
                     self.largest_unconverged = max(self.largest_unconverged, correction)
                     break
-                if sweeps >= SWEEPS_BEFORE_REFRESH or (previous is not None and correction > SLOW_ITERATION * previous):
-                    self.sensitivities_due = True
+                self.sensitivities_due = sweeps >= SWEEPS_BEFORE_REFRESH or (
+                    previous is not None and correction > SLOW_ITERATION * previous)
                 U, previous = found, correction
                 self._sweep(U, torn.sensed, t, restore=True)
                 self.stale = False

@@ -11,8 +11,9 @@ import pytest
 from flexarm.orchestration.cosim import master, masters
 from flexarm.orchestration.cosim.implicit_master import IMPLICIT
 from flexarm.orchestration.cosim.progress import NoProgress
+from flexarm.orchestration.cosim.step_control import StepControl
 from flexarm.orchestration.cosim.system import VariableRef, plan_system
-from flexarm.orchestration.engines.scenarios import CONTROLLER, PLANT, TRAJECTORY
+from flexarm.orchestration.engines.scenarios import CONTROLLER, PLANT, TRAJECTORY, loop_connections
 from flexarm.orchestration.errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ConfigurationError
 
 from test_orchestrator import ListSink, loop_spec   # the stand-in loop of the explicit masters' tests
@@ -130,7 +131,6 @@ def test_an_fmu_outside_the_loop_need_not_set_its_state_back(loop_fmus, tmp_path
 
 
 def test_step_control_is_refused_with_the_implicit_master(loop_fmus):
-    from flexarm.orchestration.cosim.step_control import StepControl
     with pytest.raises(ConfigurationError, match="step control"):
         masters.simulate(plan_system(loop_spec(loop_fmus)), master_name=IMPLICIT, stop_time=0.1, step=1e-3,
                          output_interval=None, sink=ListSink(), progress=NoProgress(), stop=master.StopRequest(),
@@ -140,3 +140,12 @@ def test_step_control_is_refused_with_the_implicit_master(loop_fmus):
 def test_unknown_master_names_the_choices(loop_fmus):
     with pytest.raises(ConfigurationError, match="jacobi, gauss-seidel, implicit"):
         run(loop_spec(loop_fmus), "newton", 1e-3, stop_time=0.1)
+
+
+def test_without_a_loop_it_steps_as_the_gauss_seidel_master(loop_fmus):
+    """The plant's torque held at a given value: nothing is torn, nothing iterated, the same rows."""
+    spec = loop_spec(loop_fmus, connections=[c for c in loop_connections() if c.target.instance != PLANT])
+    spec.values.update({VariableRef(PLANT, "tau[1]"): "0.1", VariableRef(PLANT, "tau[2]"): "0"})
+    (implicit, a), (_, b) = (run(spec, name, 1e-3, stop_time=0.1) for name in (IMPLICIT, "gauss-seidel"))
+    assert implicit.iteration["iterated"] == [] and implicit.iteration["sensitivity_sweeps"] == 0
+    assert a.rows == b.rows
