@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_orchestrator import ListSink, loop_spec  # the stand-in loop of the explicit masters' tests
 
 from flexarm.orchestration.cosim import master, masters
 from flexarm.orchestration.cosim.implicit_master import IMPLICIT
@@ -15,8 +16,6 @@ from flexarm.orchestration.cosim.step_control import StepControl
 from flexarm.orchestration.cosim.system import VariableRef, plan_system
 from flexarm.orchestration.engines.scenarios import CONTROLLER, PLANT, TRAJECTORY, loop_connections
 from flexarm.orchestration.errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ConfigurationError
-
-from test_orchestrator import ListSink, loop_spec   # the stand-in loop of the explicit masters' tests
 
 #: The stand-in PID with this derivative gain against FakeArm's inertia 0.1 kg m^2 makes the loop
 #: stiff: eigenvalue about -(Kd + damping) / J = -4000 1/s, so holding the torque over a step is
