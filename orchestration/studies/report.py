@@ -341,7 +341,8 @@ def render(summary: Mapping[str, object]) -> str:
              f"Co-simulation runs to t = {settings['stop_time']:g} s with communication step "
              f"{settings['step']:g} s, {settings['master']} master. Errors and torques are given per link "
              "(link 1 / link 2); tip error = y_d - y_tip with the true tip angle y_tip = theta + d / l; tail = "
-             "last quarter of the run; t_invalid = first time |d|/l passed the small-deflection bound of the model.", "",
+             "last quarter of the run; t_invalid = first time |d|/l passed the small-deflection bound of the "
+             "model.", "",
              "## Metrics", ""] + _metrics_table(entries)
     monolithic = [r for r in map(reference_run, entries) if _is_monolithic(r)]
     if monolithic:
