@@ -1,6 +1,7 @@
-"""The implicit master on the paper's loop against the monolithic engine, at short stop times: the cases
-of issue 16's targets 1 (Lewis, case 2), 3 and 5 (proposed, case 1, alpha = 0, steps 1e-4 and 1e-3 s)
-and 4 (proposed, case 2, alpha = 0.5), and the explicit master's message when it blows up at once.
+"""The implicit master on the paper's loop against the monolithic engine, at short stop times: Lewis's
+controller in case 2 (bounded) and case 1 (the arm diverges), the proposed one in case 1 at alpha = 0
+with steps of 1e-4 and 1e-3 s and in case 2 at alpha = 0.5, and the explicit master's message when it
+blows up at once.
 
 Thresholds are the measured values with a margin (each assertion names them); the errors are
 max |y_i - y_i monolithic| over t >= 0.01 s (the first 10 ms are the relay phase of joint 2) on the
@@ -116,3 +117,13 @@ def test_proposed_case_2_does_not_chatter(runs):
     assert abs(implicit - monolithic) < 0.2 * monolithic
     assert explicit > 20 * implicit
     assert max(alpha05.error()) < 5e-3          # measured 1.4e-3 / 1.6e-4 rad
+
+
+def test_lewis_case_1_diverges_when_the_monolithic_run_does(runs):
+    """Target 2: the arm diverges (|d_1| / l_1 reaches 1). Measured: implicit at 0.0414 s, monolithic at
+    0.0409 s."""
+    lewis = runs(1, "lewis", 1.0, 0.06)
+    (implicit, _), (monolithic, _) = lewis(), lewis("monolithic")
+    assert implicit["status"] == monolithic["status"] == DIVERGED
+    assert abs(implicit["t_end"] - monolithic["t_end"]) <= 0.25 * monolithic["t_end"]
+    assert "fmi2Discard" in implicit["message"] and implicit["t_end"] > 0.03
