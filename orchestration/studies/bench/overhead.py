@@ -15,6 +15,7 @@ from flexarm.orchestration.cosim import master
 from flexarm.orchestration.cosim.fmu_unit import FmuUnit
 from flexarm.orchestration.cosim.system import plan_system
 from flexarm.orchestration.engines.scenarios import Scenario
+from flexarm.orchestration.studies.bench.implicit import GAUSS_SEIDEL
 from flexarm.orchestration.studies.bench.timing import median_of, time_run
 
 
@@ -73,7 +74,7 @@ def master_overhead(scenario: Scenario, fmus, n_steps: int, repeats: int, work_d
     calls and fmpy's high-level API, on fresh instances each, for the first n_steps of `scenario`."""
     scenario = replace(scenario, stop_time=n_steps * scenario.step)
     h = scenario.step
-    if scenario.master != "gauss-seidel":
+    if scenario.master != GAUSS_SEIDEL:
         raise ValueError("the bare loops follow the Gauss-Seidel master")
     run = median_of(repeats, lambda: time_run(scenario, fmus, work_dir), "stepping_s")
 

@@ -34,6 +34,12 @@ def format_report(report: Dict[str, object]) -> str:
         lines.append(f"{name:<26} {o['steps']:>6} {_g(o['master_us_per_step']):>10} "
                      f"{_g(o['bare_fmpy_us_per_step']):>13} {_g(o['fmpy_api_us_per_step']):>12} "
                      f"{_g(o['master_over_bare']):>12}")
+    i = report["implicit"]
+    lines += ["", f"implicit master on {i['scenario']}, {i['steps']} steps: {_g(i['implicit_us_per_step'])} us/step, "
+                  f"Gauss-Seidel {_g(i['gauss_seidel_us_per_step'])} us/step: implicit/gauss-seidel "
+                  f"{_g(i['implicit_over_gauss_seidel'])}; per step {_g(i['holder_steps_per_step'])} plant steps, "
+                  f"{_g(i['follower_steps_per_step'])} controller steps, {_g(i['evaluations_per_step'])} controller "
+                  f"evaluations; FMU state get/set/free {100 * (i['state_share'] or 0.0):.0f} % of its stepping time"]
     lines += ["", "right-hand side, us per call"]
     lines += [f"  {name:<44} {_g(us):>8}" for name, us in report["rhs_us"].items()]
     p = report["profile"]

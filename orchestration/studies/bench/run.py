@@ -17,6 +17,7 @@ from flexarm.orchestration.engines.runner import find_fmus
 from flexarm.orchestration.engines.scenarios import make_scenario
 from flexarm.orchestration.errors import ConfigurationError
 from flexarm.orchestration.packaging.stand_ins import build_stand_ins, stand_in_dir
+from flexarm.orchestration.studies.bench.implicit import GAUSS_SEIDEL, implicit_cost
 from flexarm.orchestration.studies.bench.overhead import master_overhead
 from flexarm.orchestration.studies.bench.profiling import profile_step
 from flexarm.orchestration.studies.bench.timing import machine, median_of, per_call_us, time_run
@@ -29,17 +30,19 @@ class Settings:
     diverging_stop_time: float  # s, stop time of the diverging scenario, if it does not diverge
     overhead_steps: int         # communication steps of the stand-in overhead runs
     overhead_time: float        # s, simulated time of the project-FMU overhead runs
+    implicit_time: float        # s, simulated time of the implicit master's cost runs
     profile_time: float         # s, simulated time of the profiled run
     rhs_seconds: float          # s, least time per repeat of a right-hand-side timing
     repeats: int
 
 
 FULL = Settings(stop_time=0.1, diverging_stop_time=1.0, overhead_steps=2000, overhead_time=0.02,
-                profile_time=0.05, rhs_seconds=0.2, repeats=3)
+                implicit_time=0.05, profile_time=0.05, rhs_seconds=0.2, repeats=3)
 QUICK = Settings(stop_time=0.004, diverging_stop_time=0.1, overhead_steps=200, overhead_time=0.002,
-                 profile_time=0.004, rhs_seconds=0.02, repeats=1)
+                 implicit_time=0.002, profile_time=0.004, rhs_seconds=0.02, repeats=1)
 
 #: The reference scenario runs its whole stop time; the other diverges early (case 1 with the tip output).
+#: Both with the default master; the overhead and profile runs follow the Gauss-Seidel master.
 REFERENCE = make_scenario(1, "proposed", 0.0)
 DIVERGING = make_scenario(1, "proposed", 1.0)
 SCENARIOS = (REFERENCE, DIVERGING)
@@ -135,14 +138,18 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
             say(f"{engine} runs")
             runs[engine] = engine_runs(engine, settings, fmus, work_dir, missing)
         say("master overhead")
-        overhead = {"stand_ins": master_overhead(REFERENCE, stand_ins, settings.overhead_steps, settings.repeats,
+        gauss_seidel = replace(REFERENCE, master=GAUSS_SEIDEL)
+        overhead = {"stand_ins": master_overhead(gauss_seidel, stand_ins, settings.overhead_steps, settings.repeats,
                                                  work_dir),
-                    "project": master_overhead(REFERENCE, fmus, round(settings.overhead_time / REFERENCE.step),
+                    "project": master_overhead(gauss_seidel, fmus, round(settings.overhead_time / REFERENCE.step),
                                                settings.repeats, work_dir)}
+        say("implicit master")
+        implicit = implicit_cost(replace(REFERENCE, stop_time=settings.implicit_time), fmus, settings.repeats,
+                                 work_dir)
         say("right-hand sides")
         rhs = rhs_costs(settings.rhs_seconds, settings.repeats)
         say("profile")
-        profile = profile_step(replace(REFERENCE, stop_time=settings.profile_time), fmus, work_dir)
+        profile = profile_step(replace(gauss_seidel, stop_time=settings.profile_time), fmus, work_dir)
         reproduce_s = time_reproduce(fmu_dir, work_dir, missing) if reproduce else None
     mono, cosim = _reference(runs["monolithic"]), _reference(runs["cosim"])
     report = {
@@ -153,9 +160,11 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
         "cosim_s_per_sim_s": cosim,
         "cosim_over_mono": cosim / mono if mono and cosim else None,
         "overhead_over_bare_fmpy": {name: o["master_over_bare"] for name, o in overhead.items()},
+        "implicit_over_gauss_seidel": implicit["implicit_over_gauss_seidel"],
         "rhs_us": rhs,
         "runs": runs,
         "overhead": overhead,
+        "implicit": implicit,
         "profile": profile,
         "missing": missing,
     }

@@ -86,7 +86,8 @@ def time_run(scenario: Scenario, fmus: Dict[str, Path], work_dir: Path) -> Dict[
     stepping = (sink.last - sink.began) if sink.rows else math.nan
     return {"scenario": scenario.name, "engine": scenario.engine, "stop_time": scenario.stop_time,
             "step": scenario.step, "status": outcome.status, "t_end": outcome.t_end,
-            "macro_steps": outcome.macro_steps, "setup_s": sink.began - t0 if sink.began else math.nan,
+            "macro_steps": outcome.macro_steps, "iteration": outcome.iteration,
+            "setup_s": sink.began - t0 if sink.began else math.nan,
             "stepping_s": stepping, "wall_s": total,
             "s_per_sim_s": stepping / simulated if simulated > 0 else math.nan,
             "us_per_step": stepping / outcome.macro_steps * 1e6 if outcome.macro_steps else math.nan}

@@ -48,6 +48,7 @@ def test_report_has_every_figure(quick_bench):
     else:
         assert _positive(report["mono_s_per_sim_s"]) and _positive(report["cosim_over_mono"])
     assert set(report["overhead_over_bare_fmpy"]) == {"stand_ins", "project"}
+    assert _positive(report["implicit_over_gauss_seidel"])
     assert all(_positive(v) for v in report["overhead_over_bare_fmpy"].values())
     assert {"ArmModel.derivative", "ArmModel.mass_and_bias", "ProposedLaw.torque_and_derivative",
             "LewisLaw.torque_and_derivative"} <= set(report["rhs_us"])
@@ -80,6 +81,13 @@ def test_overhead_and_profile_are_consistent(quick_bench):
         assert o["status"] == "completed"
         for key in ("master_us_per_step", "bare_fmpy_us_per_step", "fmpy_api_us_per_step", "master_over_bare"):
             assert _positive(o[key]), key
+    implicit = report["implicit"]
+    assert implicit["status"] == {"gauss-seidel": "completed", "implicit": "completed"}
+    assert _positive(implicit["implicit_over_gauss_seidel"])
+    # every step steps the plant and the controller at least once; the first one also differentiates
+    assert implicit["holder_steps_per_step"] > 1.0 and implicit["follower_steps_per_step"] >= 1.0
+    assert implicit["evaluations_per_step"] > 0 and 0.0 < implicit["state_share"] < 1.0
+    assert "implicit/gauss-seidel" in stdout
     profile = report["profile"]
     assert profile["status"] == "completed" and profile["simulated_s"] == pytest.approx(QUICK.profile_time)
     assert profile["setup_s"] >= 0             # the stepping loop is a part of the whole simulate call

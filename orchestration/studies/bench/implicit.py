@@ -1,0 +1,40 @@
+"""The implicit master's cost per communication step against the Gauss-Seidel master's, and its work."""
+from __future__ import annotations
+
+import cProfile
+import pstats
+from dataclasses import replace
+from pathlib import Path
+from typing import Dict
+
+from flexarm.orchestration.cosim.implicit_master import IMPLICIT
+from flexarm.orchestration.engines.scenarios import Scenario
+from flexarm.orchestration.studies.bench.profiling import cumulative_time
+from flexarm.orchestration.studies.bench.timing import median_of, time_run
+
+GAUSS_SEIDEL = "gauss-seidel"
+
+
+def implicit_cost(scenario: Scenario, fmus, repeats: int, work_dir: Path) -> Dict[str, object]:
+    """Microseconds per communication step of the implicit and the Gauss-Seidel master on `scenario`,
+    their ratio, the implicit master's work per step and the share of its stepping time (under
+    cProfile) spent getting, setting and freeing FMU states."""
+    runs = {m: median_of(repeats, lambda m=m: time_run(replace(scenario, master=m), fmus, work_dir), "stepping_s")
+            for m in (GAUSS_SEIDEL, IMPLICIT)}
+    implicit, gauss_seidel = runs[IMPLICIT], runs[GAUSS_SEIDEL]
+    stats = implicit["iteration"]
+    profiler = cProfile.Profile()
+    profiler.enable()
+    try:
+        profiled = time_run(replace(scenario, master=IMPLICIT), fmus, work_dir)
+    finally:
+        profiler.disable()
+    stats_of_profile = pstats.Stats(profiler).stats
+    state_s = sum(cumulative_time(stats_of_profile, "fmpy/fmi2.py", f) for f in
+                  ("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate"))
+    return {"scenario": scenario.name, "steps": implicit["macro_steps"],
+            "status": {m: r["status"] for m, r in runs.items()},
+            "gauss_seidel_us_per_step": gauss_seidel["us_per_step"], "implicit_us_per_step": implicit["us_per_step"],
+            "implicit_over_gauss_seidel": implicit["us_per_step"] / gauss_seidel["us_per_step"],
+            **{key: stats[key] for key in ("holder_steps_per_step", "follower_steps_per_step", "evaluations_per_step")},
+            "state_share": state_s / profiled["stepping_s"] if profiled["stepping_s"] > 0 else None}
