@@ -42,7 +42,7 @@ def test_cli_monolithic_run_writes_the_cosimulation_columns(fmu_dir, tmp_path):
 
 
 def test_cosimulation_converges_to_the_monolithic_solution(fmu_dir, tmp_path):
-    """Case 1, proposed law, alpha = 0 (joint feedback) over 0.1 s: the co-simulation holds Kp sgn(e)
+    """Case 1, proposed law, alpha = 0 (joint feedback) over 0.1 s: the Gauss-Seidel co-simulation holds Kp sgn(e)
     and the network torque over each step, an O(h) error. At the default step h = 1e-4 s its angles
     stay within 0.06 rad and its modal coordinates within 0.05 m of the monolithic solution, and
     these differences and that of ||W|| fall as the step falls (about halving with h). (||V|| is
@@ -55,7 +55,7 @@ def test_cosimulation_converges_to_the_monolithic_solution(fmu_dir, tmp_path):
     angles, modes, weights = [], [], []
     for step in (4e-4, 2e-4, 1e-4):
         out = tmp_path / f"cosim_{step:g}"
-        assert run_scenario(make_scenario(1, "proposed", 0.0, step=step, **options), out,
+        assert run_scenario(make_scenario(1, "proposed", 0.0, step=step, master="gauss-seidel", **options), out,
                             fmus=fmu_dir)["status"] == COMPLETED
         table = _table(out)
         angles.append(_max_difference(table, reference, ("plant.theta[", "plant.y[", "plant.y_tip[")))
