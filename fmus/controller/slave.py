@@ -4,13 +4,15 @@ Both read the arm's redefined tip angles y and rates y_dot and the desired traje
 joint torques. The torque has direct feedthrough: it is computed whenever it is read, from the
 weights at the current communication point and the inputs as currently set. The weights are the
 controller's continuous states; ``fmi2DoStep`` integrates their tuning ODE over the step with the
-inputs held at the values set before the call (see :mod:`.integrator`).
+inputs held at the values set before the call (see :mod:`.integrator`). The torque and the step run in C
+(:mod:`.native_library`) when the controller's library is available, else in the plain-Python twins.
 """
 
 import numpy as np
 from pythonfmu.enums import Fmi2Status
 
 from ..slave_base import FlexarmSlave
+from . import native_library
 from .integrator import DEFAULT_MAX_SUBSTEP, integrate_weights
 from .laws import LewisLaw, ProposedLaw
 
@@ -57,6 +59,7 @@ class _NNControllerSlave(FlexarmSlave):
         self.declare("V_norm", "output", unit="1",
                      description="Frobenius norm of the input-to-hidden weights V")
         self.law = None
+        self.native = None               # the law's C evaluation (native_library.CompiledLaw), if available
         self.weights = None
         self._torque_key = self._torque = None
 
@@ -91,19 +94,29 @@ class _NNControllerSlave(FlexarmSlave):
             return law.torque(weights, *self._controller_inputs())[index]
         key = np.concatenate((self.y, self.y_dot, self.y_d, self.y_d_dot, self.y_d_ddot, weights)).tobytes()
         if key != self._torque_key:
-            self._torque_key, self._torque = key, law.torque(weights, *self._controller_inputs())
+            self._torque_key, self._torque = key, (self.native or law).torque(weights, *self._controller_inputs())
         return self._torque[index]
 
     def _error_at(self, index):
         return self.y_d[index] - self.y[index]
 
+    def _use_law(self, law):
+        """Make `law` (None: no law yet) the law in use, with its C evaluation when the library exists."""
+        self.law, self._torque_key = law, None
+        self.native = None if law is None else native_library.compiled(law)
+
     def on_initialize(self):
-        self.law = self._torque_key = None  # built afresh: on_initialize runs again when parameters change
-        self.law, self.weights = self._law_and_weights()
+        self._use_law(None)  # built afresh: on_initialize runs again when parameters change
+        law, self.weights = self._law_and_weights()
+        self._use_law(law)
         self.W_norm, self.V_norm = self.law.weight_norms(self.weights)
 
     def advance(self, t, h):
-        weights = integrate_weights(self.law, self.weights, h, self._controller_inputs(), self.max_substep)
+        inputs = self._controller_inputs()
+        if self.native is not None:
+            weights = self.native.integrate(self.weights, h, inputs, self.max_substep)
+        else:
+            weights = integrate_weights(self.law, self.weights, h, inputs, self.max_substep)
         if weights is None:
             self.log(f"{type(self).__name__}: the NN weights diverged in the step from t = {t!r} s "
                      f"(step discarded, weights kept at t = {t!r} s)", Fmi2Status.discard)
@@ -117,9 +130,9 @@ class _NNControllerSlave(FlexarmSlave):
         return {} if self.law is None else dict(weights=self.weights)
 
     def restore_internal_state(self, state):
-        self.law = self._torque_key = None
+        self._use_law(None)
         if state:
-            self.law, _ = self._law_and_weights()
+            self._use_law(self._law_and_weights()[0])
             self.weights = np.array(state["weights"], dtype=float)
 
 

@@ -26,6 +26,7 @@ from pythonfmu.builder import FmuBuilder
 
 import flexarm.fmus
 from flexarm.fmus.c_compiler import find_c_compiler
+from flexarm.fmus.controller import native_library as controller_library
 from flexarm.fmus.plant import native_library
 from flexarm.fmus.slave_base import PACKAGE_VERSION
 from flexarm.orchestration.errors import BuildError
@@ -188,6 +189,7 @@ def build_fmu(model: str, module: str, out_dir: Path, loader: Optional[Path],
         if not _module_file(package_dir, module).is_file():
             raise BuildError(f"{model}: module {module} does not exist")
         _add_plant_library(package_dir, module)
+        _add_controller_library(package_dir, module)
         script = work_dir / f"flexarm_{model}_slave.py"
         script.write_text(_slave_script(model, module))
         raw = work_dir / "raw" / f"{model}.fmu"
@@ -214,6 +216,20 @@ def _add_plant_library(package_dir: Path, module: str) -> None:
         warnings.warn("no C compiler: FlexibleArm.fmu will run its slow plain-Python integrator")
         return
     shutil.copy2(library, package_dir / "plant" / "native" / native_library.LIBRARY_NAME)
+
+
+def _add_controller_library(package_dir: Path, module: str) -> None:
+    """Put the compiled controller library (see fmus.controller.native_library) into a controller's FMU.
+
+    Without a C compiler the FMU runs the library's plain-Python twin, about twenty times slower.
+    """
+    if not module.startswith("flexarm.fmus.controller."):
+        return
+    library = controller_library.cached_library()
+    if library is None:
+        warnings.warn("no C compiler: the controller FMUs will run their slow plain-Python laws")
+        return
+    shutil.copy2(library, package_dir / "controller" / "native" / controller_library.LIBRARY_NAME)
 
 
 def _stamp_current(out_dir: Path, digest: str, models) -> bool:

@@ -1,6 +1,9 @@
 """The NN controller FMUs (NNTipController, LewisNNController) run with fmpy."""
 
 import math
+import sys
+import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,8 +11,10 @@ from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 from fmpy_host import FmpyInstance, status_of
 
+from flexarm.fmus.controller import native_library
 from flexarm.fmus.controller.integrator import integrate_weights
 from flexarm.fmus.controller.laws import LewisLaw, ProposedLaw
+from flexarm.orchestration.packaging.build import package_name
 
 INPUT_NAMES = ("y", "y_dot", "y_d", "y_d_dot", "y_d_ddot")
 STEP = 5e-3
@@ -87,7 +92,7 @@ def test_fmu_torques_equal_the_plain_module_on_held_inputs(fmu_dir, model):
     law_params = {k: v for k, v in params.items() if k != "max_substep"}
     tau_ref, norms_ref = held_input_reference(law_class(**law_params), t, samples, params["max_substep"])
     tau = np.column_stack((result["tau[1]"], result["tau[2]"]))
-    # same arithmetic in the FMU and here: equal to round-off
+    # the same arithmetic in the FMU (its C library) and here (the Python twins): equal to round-off
     np.testing.assert_allclose(tau, tau_ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(tau_ref)))
     np.testing.assert_allclose(np.column_stack((result["W_norm"], result["V_norm"])), norms_ref, rtol=1e-12)
     # e is read with the inputs of the previous step still set, like tau
@@ -176,3 +181,22 @@ def test_diverging_weights_discard_the_step(fmu_dir, tmp_path):
 @pytest.mark.parametrize("model", ["NNTipController", "LewisNNController", "TipTrajectory"])
 def test_fmpy_validation_reports_no_problem(fmu_dir, model):
     assert validate_fmu(str(fmu_dir[model])) == []
+
+
+@pytest.mark.skipif(native_library.library() is None, reason="no C compiler: the controllers run their Python twins")
+def test_controller_fmus_run_their_own_compiled_library(fmu_dir, tmp_path):
+    """Both controller FMUs (and no other) carry the controller library; the controller's slave uses it."""
+    for model, fmu in fmu_dir.items():
+        member = f"resources/{package_name(model)}/controller/native/{native_library.LIBRARY_NAME}"
+        with zipfile.ZipFile(fmu) as archive:
+            carried = member in archive.namelist()
+            assert carried == model.endswith("Controller"), model
+            assert not carried or archive.read(member).startswith(b"\x7fELF")
+    instance = FmpyInstance(fmu_dir["LewisNNController"], tmp_path)
+    instance.initialize()
+    instance.slave.doStep(0.0, 1e-3)
+    package = package_name("LewisNNController")
+    library = sys.modules[f"{package}.controller.native_library"].library()
+    assert library is not None and Path(library._name).as_posix().endswith(
+        f"{package}/controller/native/{native_library.LIBRARY_NAME}")
+    instance.close()

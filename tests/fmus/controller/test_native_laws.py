@@ -1,0 +1,92 @@
+"""The controllers' C library against its plain-Python twins (laws, integrator)."""
+
+import numpy as np
+import pytest
+
+from flexarm.fmus.controller import native_library
+from flexarm.fmus.controller.integrator import integrate_weights
+from flexarm.fmus.controller.laws import LewisLaw, ProposedLaw
+
+pytestmark = pytest.mark.skipif(native_library.library() is None,
+                                reason="no C compiler: only the Python twins exist")
+
+LAWS = {
+    "proposed": ProposedLaw(),
+    "proposed, boundary layer and limit": ProposedLaw(Kp=(150.0, 90.0), E=70.0, Q=120.0, h=3, phi=0.05,
+                                                      tau_max=40.0),
+    "lewis": LewisLaw(),
+    "lewis, other gains and limit": LewisLaw(Kv=(8.0, 12.0), Lambda=(6.0, 11.0), F=500.0, G=900.0, kappa=0.5,
+                                             Kz=0.2, Zm=300.0, h=7, tau_max=60.0),
+}
+
+
+def relative_difference(a, b):
+    return float(np.max(np.abs(np.asarray(a) - np.asarray(b))) / max(1.0, np.max(np.abs(b))))
+
+
+def random_inputs(rng, scale=1.0):
+    return tuple(scale * rng.normal(size=2) for _ in range(5))
+
+
+@pytest.mark.parametrize("name", sorted(LAWS))
+def test_torque_derivative_and_rate_bound_agree(name):
+    law = LAWS[name]
+    compiled = native_library.compiled(law)
+    rng = np.random.default_rng(11)
+    clipped = 0
+    for _ in range(300):
+        z = rng.normal(scale=rng.choice([0.05, 0.7, 3.0]), size=law.n_states)
+        inputs = random_inputs(rng, rng.choice([0.01, 1.0, 10.0]))
+        tau, dz = law.torque_and_derivative(z, *inputs)
+        tau_c, dz_c = compiled.torque_and_derivative(z, *inputs)
+        assert relative_difference(tau_c, tau) <= 1e-12
+        assert relative_difference(dz_c, dz) <= 1e-12
+        np.testing.assert_array_equal(compiled.torque(z, *inputs), tau_c)
+        # the bound's d = s (1 - s) cancels for saturated neurons (s near 1), where it magnifies the ulp by
+        # which numpy's tanh and the C library's may differ (1e-16 / (1 - s) relative); a bound of 1e-6 1/s
+        # or less is zero for the substep rule (which caps substeps at max_substep, 1e-3 s)
+        assert compiled.rate_bound(z, *inputs) == pytest.approx(law.rate_bound(z, *inputs), rel=1e-10, abs=1e-6)
+        clipped += law.tau_max > 0.0 and bool(np.any(np.abs(tau) == law.tau_max))
+    assert law.tau_max == 0.0 or clipped > 10       # the limit was exercised
+
+
+def test_switching_term_and_its_zero():
+    law = ProposedLaw()
+    compiled = native_library.compiled(law)
+    z, zero = np.zeros(law.n_states), np.zeros(2)
+    e = np.array([0.0, -0.02])
+    np.testing.assert_array_equal(compiled.torque(z, e, zero, zero, zero, zero), [0.0, -160.0])   # sgn(0) = 0
+    for phi in (0.0, 0.05):                          # a NaN error gives a NaN torque, as in Python
+        e = np.array([np.nan, 0.1])
+        law = ProposedLaw(phi=phi)
+        assert np.isnan(law.torque(z, e, zero, zero, zero, zero)).all()
+        assert np.isnan(native_library.compiled(law).torque(z, e, zero, zero, zero, zero)).all()
+
+
+@pytest.mark.parametrize("name", sorted(LAWS))
+def test_controller_steps_agree(name):
+    """A run of communication steps from the paper's start (zero weights, the fastest learning for Lewis's
+    law: thousands of substeps) and from random weights, inputs held over each step."""
+    law = LAWS[name]
+    compiled = native_library.compiled(law)
+    rng = np.random.default_rng(12)
+    start_inputs = (np.array([0.0, 1.0]), np.array([1.0, 0.0]), np.array([0.0, 1.0]), np.array([1.0, 0.0]),
+                    np.array([0.0, -1.0]))
+    for z, step, max_substep in ((law.initial_state(), 1e-3, 1e-3),
+                                 (rng.normal(scale=0.5, size=law.n_states), 5e-3, 4e-4)):
+        for k in range(20):
+            inputs = start_inputs if k == 0 else random_inputs(rng, 0.3)
+            z_py = integrate_weights(law, z, step, inputs, max_substep)
+            z_c = compiled.integrate(z, step, inputs, max_substep)
+            assert z_py is not None and relative_difference(z_c, z_py) <= 1e-12
+            z = z_py
+        assert np.max(np.abs(z)) > 0.01       # the weights moved
+
+
+def test_diverging_weights_are_reported_by_both():
+    law = ProposedLaw(E=1e300, Q=1e300)
+    inputs = tuple(np.ones(2) for _ in range(5))
+    assert integrate_weights(law, law.initial_state(), 1e-3, inputs) is None
+    assert native_library.compiled(law).integrate(law.initial_state(), 1e-3, inputs) is None
+    nan_inputs = (np.array([np.nan, 0.0]),) + inputs[1:]
+    assert native_library.compiled(ProposedLaw()).integrate(law.initial_state(), 1e-3, nan_inputs) is None
