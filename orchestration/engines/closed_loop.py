@@ -24,6 +24,10 @@ the two last terms (Baumgarte stabilisation) pulling the numerical drift of e_i,
 zero. The equivalent torque exists while it lies within the range the term can produce,
 g_i - Kp_i <= tau_i <= g_i + Kp_i (g the network output, both ends limited to tau_max); leaving
 that range is the event that ends the sliding. The engine (`monolithic`) decides the modes.
+
+Compiled twin. When the closed-loop library of `native_loop` is available, a ClosedLoop evaluates its
+right-hand side, its torques and its recorded signals in C (`ClosedLoop.compiled`), one call per
+evaluation; the Python below is the twin it is tested against and the fallback without a C compiler.
 """
 from __future__ import annotations
 
@@ -36,6 +40,7 @@ import numpy as np
 from flexarm.fmus.slave_base import FmuInputError
 from flexarm.orchestration.cosim.recorder import variable_name
 from flexarm.orchestration.cosim.system import VariableRef
+from flexarm.orchestration.engines import native_loop
 from flexarm.orchestration.engines.scenarios import (
     CONTROLLER,
     PLANT,
@@ -151,9 +156,10 @@ def output_matrix(model, alpha: float) -> np.ndarray:
 
 
 class ClosedLoop:
-    """Right-hand side, switching functions and recorded outputs of the loop of Fig. 1."""
+    """Right-hand side, switching functions and recorded outputs of the loop of Fig. 1; with `native`,
+    evaluated by the compiled twin when it is available (see the module docstring)."""
 
-    def __init__(self, slaves: Mapping[str, object]):
+    def __init__(self, slaves: Mapping[str, object], native: bool = True):
         plant, controller, trajectory = slaves[PLANT], slaves[CONTROLLER], slaves[TRAJECTORY]
         self.slaves = slaves
         self.model = plant.model
@@ -176,6 +182,8 @@ class ClosedLoop:
         #: When set, the trajectory is evaluated at times >= left_limit as at its left limit there
         #: (the segment of an integration that ends where the trajectory's derivatives jump).
         self.left_limit: Optional[float] = None
+        #: The C evaluation of this loop (`native_loop.CompiledLoop`), or None: the Python below.
+        self.compiled = native_loop.compiled(self, SLIDING_OMEGA) if native else None
 
     # -- signals ---------------------------------------------------------------------------------
     def desired(self, t: float):
@@ -236,6 +244,8 @@ class ClosedLoop:
     def _equivalent(self, t: float, s: np.ndarray, mode: Mode):
         """(tau, q_ddot, tau - g, dz) under `mode`: torques, accelerations, the part of the torque
         due to the switching term and the weight derivative."""
+        if self.compiled is not None:
+            return self.compiled.equivalent(t, s, mode, self.left_limit)
         n = self.n_q
         q, qd, z = s[:n], s[n:self.n_x], s[self.n_x:]
         e, e_dot, y_d, y_d_dot, y_d_ddot = self.controller_inputs(t, s)
@@ -263,6 +273,8 @@ class ClosedLoop:
 
     def derivative(self, t: float, s: np.ndarray, mode: Mode = SMOOTH) -> np.ndarray:
         """ds/dt under `mode` (ignored when the torque has no switching term)."""
+        if self.compiled is not None:
+            return self.compiled.derivative(t, s, mode, self.left_limit)
         n, n_x = self.n_q, self.n_x
         q, qd, z = s[:n], s[n:n_x], s[n_x:]
         out = np.empty_like(s)
@@ -275,7 +287,7 @@ class ClosedLoop:
         return out
 
     def torque(self, t: float, s: np.ndarray, mode: Mode = SMOOTH) -> np.ndarray:
-        if self.switching:
+        if self.switching or self.compiled is not None:
             return self._equivalent(t, s, mode)[0]
         return self.law.torque(s[self.n_x:], *self.controller_inputs(t, s))
 
@@ -324,7 +336,8 @@ class ClosedLoop:
         Outputs of the trajectory, the controller (tau, e, W_norm, V_norm) and the plant (the
         fields of ``ArmModel.outputs`` and the energy) are computed from the state; parameters and
         calculated parameters are read once from the configured slaves. Raises ConfigurationError
-        for a column this engine cannot compute.
+        for a column this engine cannot compute. With the compiled twin, the function is a
+        `native_loop.CompiledRecorder`, which also turns the rows of the C loop into values.
         """
         constants: Dict[int, float] = {}
         signals: List[Tuple[int, str, str, Tuple[int, ...]]] = []      # (column, instance, base, index)
@@ -344,6 +357,8 @@ class ClosedLoop:
         for k, instance, base, _ in signals:
             if base not in available[instance]:
                 raise ConfigurationError(f"the monolithic engine cannot record {columns[k]}")
+        if self.compiled is not None:
+            return self.compiled.recorder(len(columns), constants, signals)
 
         def record(t: float, s: np.ndarray, mode: Mode) -> List[float]:
             values = [0.0] * len(columns)

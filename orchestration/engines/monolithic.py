@@ -2,20 +2,31 @@
 
 ``simulate`` has the engine signature of `runner` (``--engine monolithic``): the same scenario,
 parameter values, CSV columns and statuses as the co-simulation, computed without FMI and without
-sample-and-hold, by a stiff integrator on the closed-loop ODE of `closed_loop.ClosedLoop`.
+sample-and-hold, by an ODE solver on the closed-loop ODE of `closed_loop.ClosedLoop`.
 
-Integrator. The loop is stiff (the arm's light coordinate, smallest eigenvalue of M about
-1e-4 kg m^2, against the joint stiffness and damping, and for Lewis's law against the gain
-Kv + Kz (||Z|| + Zm) = 110 N m s / rad: eigenvalues up to about 5e5 1/s, see
-`loop_eigenvalue_estimate`), so implicit methods of scipy are used, with finite-difference
-Jacobians: ``LSODA`` (BDF when stiff) for a law with a switching term, which restarts the
-integration at every event and LSODA restarts cheaply (no Jacobian to form at a restart),
-``Radau`` (order 5) for a smooth law; either can be chosen (`METHODS`). On the paper's cases,
-at the tolerances `RTOL`, `ATOL`, these were the fastest (three times faster than Radau and BDF
-with the switching term; faster than LSODA and BDF, and more accurate, without), with angles
-within about 1e-5 rad of a run at tolerances a hundred times tighter. The integration is split
-at the trajectory's switch time t_switch (the derivatives of y_d jump there; the segment before
-it sees the trajectory's left limit) and restarted at every event of the switching term.
+Integrator. With a smooth law (Lewis's, or a boundary layer phi > 0) the loop is stiff: the arm's
+light coordinate (smallest eigenvalue of M about 1e-4 kg m^2) against the joint stiffness and
+damping, and for Lewis's law the gain Kv + Kz (||Z|| + Zm) = 110 N m s / rad, give eigenvalues up
+to about 5e5 1/s (`loop_eigenvalue_estimate`), so scipy's implicit ``Radau`` (order 5,
+finite-difference Jacobian) is used. With the proposed law's switching term the fastest eigenvalue
+is the arm's own (about 2.1e3 1/s in case 1, 6.5e3 1/s in case 2; a sliding constraint adds two
+poles at -`SLIDING_OMEGA`), within the stability bound of an explicit method at the step sizes the
+chattering start needs anyway, so ``RK45`` (Dormand-Prince 5(4), scipy's algorithm) is used: a
+one-step method restarts at an event at no cost, where LSODA (the method used before) rebuilt its
+history at each of the thousands of events of the start. Case 1, proposed, alpha = 0, over 20 s:
+RK45 takes 15288 steps, LSODA 28969; against RK45 at tolerances a thousand times tighter, RK45's
+angles are within 2.3e-6 rad and LSODA's within 2.5e-5 rad (the largest differences are in the
+chattering start; after 1 s they are 7e-9 and 1.6e-7 rad). Any method of `METHODS` can be chosen.
+The integration is split at the trajectory's switch time t_switch (the derivatives of y_d jump
+there; the segment before it sees the trajectory's left limit) and restarted at every event of the
+switching term.
+
+Compiled loop. With RK45 and the closed-loop library of `native_loop`, the integration between
+events (the solver's steps, the event location, the divergence check, the rows and the record of
+the chattering amplitude) runs in C (`_CompiledRun`); it is the twin of `_Run._segment` with scipy's
+RK45 on the Python closed loop, the fallback without a C compiler. The decisions at an event
+(`_Run._switch`) stay in Python. The other methods run scipy's solver on the compiled right-hand
+side (one C call per evaluation).
 
 Switching term (proposed law with the paper's sgn, eq. 8). A plain ODE solver cannot integrate
 Kp sgn(e): the right-hand side jumps at e_i = 0, and because e is a position the loop chatters
@@ -35,7 +46,8 @@ Output and statuses. Rows are written on the co-simulation's output grid (dense 
 run ``diverged`` when the state leaves the plant's sane range (the rule of the plant FMU:
 non-finite, or |d_i| / l_i > divergence_ratio; `closed_loop.ClosedLoop.divergence`), checked at
 every solver step, or when the solver cannot continue (step size underflow: the plant FMU
-reports its own integration failure the same way); the last row is the last sane step.
+reports its own integration failure the same way); the last row is the last sane step, which
+lies up to one solver step before the state left the range.
 ``failed`` is an exception in the model code, ``interrupted`` a stop request.
 
 `loop_eigenvalue_estimate` gives the fastest eigenvalue of the loop linearised at the start,
@@ -48,18 +60,21 @@ import math
 from typing import List, Mapping, Optional, Tuple
 
 import numpy as np
-from scipy.integrate import BDF, LSODA, Radau
+from scipy.integrate import BDF, LSODA, RK45, Radau
 
 from flexarm.orchestration.cosim.master import Outcome, StopRequest, communication_grid, time_label
 from flexarm.orchestration.cosim.system import plan_system
+from flexarm.orchestration.engines import native_loop
 from flexarm.orchestration.engines.closed_loop import N_JOINTS, ClosedLoop, Mode, configured_slaves
 from flexarm.orchestration.engines.scenarios import TRAJECTORY, Scenario
 from flexarm.orchestration.engines.zeros import linearise
 from flexarm.orchestration.errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED
 
-METHODS = {"LSODA": LSODA, "BDF": BDF, "Radau": Radau}
+METHODS = {"RK45": RK45, "LSODA": LSODA, "BDF": BDF, "Radau": Radau}
 #: Method for a law with a switching term, and for a smooth law (see the module docstring).
-SWITCHING_METHOD, SMOOTH_METHOD = "LSODA", "Radau"
+SWITCHING_METHOD, SMOOTH_METHOD = "RK45", "Radau"
+#: The method whose integration loop runs in C (`native_loop`) when the library is available.
+COMPILED_METHOD = "RK45"
 RTOL = 1e-6
 ATOL = 1e-8
 #: Chattering of joint i about e_i = 0 faster than this half period (s) and smaller than this
@@ -75,17 +90,18 @@ class _Diverged(Exception):
 
 
 def simulate(scenario: Scenario, fmus: Mapping[str, object], sink, progress, stop: StopRequest,
-             method: Optional[str] = None, rtol: float = RTOL, atol: float = ATOL) -> Outcome:
+             method: Optional[str] = None, rtol: float = RTOL, atol: float = ATOL, native: bool = True) -> Outcome:
     """Run `scenario` as one ODE and write its rows to `sink` (the engine interface of `runner`).
 
     The FMU files are read for their model descriptions only (the co-simulation's column list and
-    checks of the scenario's values, `system.plan_system`); the dynamics are the plain modules.
+    checks of the scenario's values, `system.plan_system`); the dynamics are the plain modules, in
+    their compiled twins when available unless `native` is False.
     """
     plan = plan_system(scenario.system(fmus))
     n_steps, every = communication_grid(plan.start_time, scenario.stop_time, scenario.step,
                                         scenario.effective_output_interval())
     slaves = configured_slaves(scenario, plan.start_time)
-    loop = ClosedLoop(slaves)
+    loop = ClosedLoop(slaves, native)
     record = loop.recorder(plan.columns)
     constants = {}
     for name, position, variable in plan.inquire:
@@ -96,7 +112,10 @@ def simulate(scenario: Scenario, fmus: Mapping[str, object], sink, progress, sto
     if n_steps % every:                  # the last point is written also off the output grid
         grid.append(plan.start_time + n_steps * scenario.step)
     method = method or (SWITCHING_METHOD if loop.switching else SMOOTH_METHOD)
-    run = _Run(loop, record, sink, progress, stop, grid, METHODS[method], rtol, atol)
+    if method == COMPILED_METHOD and loop.compiled is not None:
+        run: _Run = _CompiledRun(loop, record, sink, progress, stop, grid, rtol, atol)
+    else:
+        run = _Run(loop, record, sink, progress, stop, grid, METHODS[method], rtol, atol)
     t_switch = float(slaves[TRAJECTORY].t_switch)
     outcome = run.execute([t_switch] if plan.start_time < t_switch < grid[-1] else [])
     outcome.constants = constants
@@ -244,6 +263,46 @@ class _Run:
                 self.s, self.mode = projected, trial
                 return
         self.mode = mode.with_sign(i, -mode.signs[i])
+
+
+class _CompiledRun(_Run):
+    """`_Run` with RK45 whose integration between events runs in C (`native_loop.CompiledRun`, the twin of
+    `_Run._segment` with scipy's RK45: the same steps, event location, divergence check, rows and
+    chattering record); the decisions at an event (`_Run._switch`) and the mode bookkeeping stay here."""
+
+    def __init__(self, loop: ClosedLoop, record, sink, progress, stop: StopRequest, grid: List[float],
+                 rtol: float, atol: float):
+        super().__init__(loop, record, sink, progress, stop, grid, RK45, rtol, atol)
+        self.native = loop.compiled.run(grid, rtol, atol, EVENT_RESOLUTION, self.peak_error)
+
+    def _segment(self, end: float) -> None:
+        loop, native = self.loop, self.native
+        while self.t < end and not self.stop.requested:
+            native.start(self.t, self.s, end, self.next_row)
+            while not self.stop.requested:
+                status = native.advance(self.mode, loop.left_limit)
+                self._take_rows()
+                self.t, self.s, self.steps = native.t, native.s.copy(), native.steps
+                if status in (native_loop.ROWS_FULL, native_loop.BUDGET):
+                    continue
+                if status == native_loop.FAILED:
+                    raise _Diverged(f"the integration failed at t={time_label(self.t)} s: the step size fell "
+                                    f"below the spacing of the floating-point numbers")
+                if status == native_loop.DIVERGED:
+                    reason = loop.divergence(native.trial) or "the state left the plant's sane range"
+                    raise _Diverged(f"{reason} at t={time_label(native.state.t_trial)} s")
+                if status == native_loop.EVENT:
+                    self._switch(native.state.event)
+                break
+
+    def _take_rows(self) -> None:
+        """Write the rows the C loop has computed."""
+        if self.native.state.n_rows:
+            times, signals = self.native.take_rows()
+            for time, values in zip(times.tolist(), self.record.table(signals)):
+                self.sink.row(time_label(time), values)
+            self.next_row = self.native.state.next_row
+            self.progress.update(time)
 
 
 def loop_eigenvalue_estimate(scenario: Scenario) -> float:
