@@ -7,6 +7,10 @@ One run measures, each timing the median of `Settings.repeats` repeats (fresh FM
   diverges early), at the project's default communication step. The set-up (loading and
   initializing the FMUs or models) is timed apart; ``s_per_sim_s`` is the stepping time, from the
   first result row to the last, divided by the simulated time reached;
+* the monolithic engine over the start of the reference run (`Settings.mono_start_time`, 2 s:
+  the chattering of the switching term and the start of its sliding, the costliest part of a
+  run), ``mono_start_s_per_sim_s``, with a cProfile split of that run (the compiled integration,
+  the decisions at events, the rows, the rest);
 * scaling: the reference scenario at 1x, 2x and 4x its stop time, and at 2x, 1x and 0.5x its step;
 * overhead: the master's cost per communication step against the bare fmpy calls it must make
   (per instance: fmi2SetReal of the connected inputs, fmi2DoStep, fmi2GetReal of the outputs,
@@ -19,6 +23,8 @@ One run measures, each timing the median of `Settings.repeats` repeats (fresh FM
 * profile: cProfile of a short co-simulation of the reference scenario, split into the plant's,
   the controller's and the trajectory's doStep, the fmpy/binary layer around them, get/set,
   writing results, the loop itself and the set-up;
+* FMU state: microseconds of an fmi2GetFMUstate + fmi2SetFMUstate round trip (and the
+  fmi2FreeFMUstate of the copy) of the plant FMU, ``state_roundtrip_us``;
 * ``--reproduce``: wall time of ``flexarm reproduce`` in a fresh process;
 * ``--long``: the long runs of `long_runs` (minutes).
 
@@ -54,7 +60,7 @@ from flexarm.orchestration.cosim.fmu_unit import FmuUnit
 from flexarm.orchestration.cosim.progress import NoProgress
 from flexarm.orchestration.cosim.system import plan_system
 from flexarm.orchestration.engines.runner import ENGINES, ResultSink, find_fmus
-from flexarm.orchestration.engines.scenarios import Scenario, make_scenario
+from flexarm.orchestration.engines.scenarios import PLANT, Scenario, make_scenario
 from flexarm.orchestration.errors import ConfigurationError
 from flexarm.orchestration.packaging.stand_ins import build_stand_ins, stand_in_dir
 from flexarm.orchestration.studies.long_runs import format_long_runs, long_runs
@@ -69,12 +75,13 @@ class Settings:
     profile_time: float         # s, simulated time of the profiled run
     rhs_seconds: float          # s, least time per repeat of a right-hand-side timing
     repeats: int
+    mono_start_time: float      # s, simulated time of the monolithic run over the start
 
 
 FULL = Settings(stop_time=0.1, diverging_stop_time=1.0, overhead_steps=2000, overhead_time=0.02,
-                profile_time=0.05, rhs_seconds=0.2, repeats=3)
+                profile_time=0.05, rhs_seconds=0.2, repeats=3, mono_start_time=2.0)
 QUICK = Settings(stop_time=0.004, diverging_stop_time=0.1, overhead_steps=200, overhead_time=0.002,
-                 profile_time=0.004, rhs_seconds=0.02, repeats=1)
+                 profile_time=0.004, rhs_seconds=0.02, repeats=1, mono_start_time=0.2)
 
 #: The reference scenario runs its whole stop time; the other diverges early (case 1 with the tip output).
 REFERENCE = make_scenario(1, "proposed", 0.0)
@@ -251,8 +258,11 @@ def master_overhead(scenario: Scenario, fmus, n_steps: int, repeats: int, work_d
 
 def rhs_costs(seconds: float, repeats: int) -> Dict[str, float]:
     """Microseconds per call of the plant's and the controllers' right-hand sides at a generic state
-    (the plant with its default N = (2, 2) modes, the laws with the paper's gains)."""
+    (the plant with its default N = (2, 2) modes, the laws with the paper's gains), and of their
+    compiled twins through ctypes when they exist (the laws', the reference closed loop's)."""
+    from flexarm.fmus.controller import native_library as controller_library
     from flexarm.fmus.controller.laws import LewisLaw, ProposedLaw
+    from flexarm.orchestration.engines.closed_loop import ClosedLoop, configured_slaves
     from flexarm.fmus.plant.arm_model import ArmModel, ArmParameters
 
     rng = np.random.default_rng(0)
@@ -265,8 +275,18 @@ def rhs_costs(seconds: float, repeats: int) -> Dict[str, float]:
     inputs = tuple(rng.uniform(-0.5, 0.5, 2) for _ in range(5))   # e, e_dot, y_d, y_d_dot, y_d_ddot
     for law in (ProposedLaw(), LewisLaw()):
         z = law.initial_state() + 0.01 * rng.standard_normal(law.n_states)
-        costs[f"{type(law).__name__}.torque_and_derivative"] = per_call_us(
+        name = type(law).__name__
+        costs[f"{name}.torque_and_derivative"] = per_call_us(
             lambda: law.torque_and_derivative(z, *inputs), seconds, repeats)
+        native = controller_library.compiled(law)
+        if native is not None:
+            costs[f"{name}.torque_and_derivative, C"] = per_call_us(
+                lambda: native.torque_and_derivative(z, *inputs), seconds, repeats)
+    loop = ClosedLoop(configured_slaves(REFERENCE))
+    if loop.compiled is not None:
+        s, mode = loop.s0 + 1e-3 * rng.standard_normal(loop.s0.size), loop.initial_mode(0.0, loop.s0)
+        costs["ClosedLoop.derivative, C (reference)"] = per_call_us(lambda: loop.derivative(0.1, s, mode),
+                                                                    seconds, repeats)
     return costs
 
 
@@ -325,6 +345,52 @@ def profile_step(scenario: Scenario, fmus, work_dir: Path) -> Dict[str, object]:
             "parts_share": {k: v / loop for k, v in parts.items()} if loop > 0 else {}}
 
 
+def monolithic_start(settings: Settings, fmus, work_dir: Path, missing: List[str]) -> Optional[Dict[str, object]]:
+    """The monolithic engine over the start of the reference run: the timed run (median of the
+    repeats) and a cProfile split of one more; None (with a note in `missing`) without the engine."""
+    scenario = replace(REFERENCE, engine="monolithic", stop_time=settings.mono_start_time)
+    try:
+        run = median_of(settings.repeats, lambda: time_run(scenario, fmus, work_dir), "stepping_s")
+    except ConfigurationError as error:
+        missing.append(f"monolithic: {error}")
+        return None
+    profiler = cProfile.Profile()
+    profiler.enable()
+    try:
+        time_run(scenario, fmus, work_dir)
+    finally:
+        profiler.disable()
+    stats = pstats.Stats(profiler).stats
+    engine = "orchestration/engines/monolithic.py"
+    stepping = _cumulative(stats, engine, "execute")
+    parts = {"compiled integration (C, between events)": _cumulative(stats, "orchestration/engines/native_loop.py",
+                                                                     "advance"),
+             "decisions at events (Python)": _cumulative(stats, engine, "_switch"),
+             "rows (CSV, metrics)": _cumulative(stats, "orchestration/engines/runner.py", "row")}
+    parts["the rest (the loop in Python; the solver, without the C loop)"] = stepping - sum(parts.values())
+    return {**run, "profile": {"stepping_s": stepping, "parts_s": parts,
+                               "parts_share": {k: v / stepping for k, v in parts.items()} if stepping > 0 else {}}}
+
+
+# -- FMU state ---------------------------------------------------------------------------------------
+
+def state_roundtrip_us(fmus, seconds: float, repeats: int) -> float:
+    """Microseconds of fmi2GetFMUstate + fmi2SetFMUstate (+ fmi2FreeFMUstate) of the plant FMU, after
+    initialization and a hundred steps of the reference scenario."""
+    def measure(ports: Sequence[master.Port]) -> float:
+        for k in range(100):
+            for p in ports:
+                p.do_step(p.component, k * REFERENCE.step, REFERENCE.step, fmi2True)
+        plant = next(p.unit.fmu for p in ports if p.unit.name == PLANT)
+
+        def roundtrip():
+            state = plant.getFMUstate()
+            plant.setFMUstate(state)
+            plant.freeFMUstate(state)
+        return per_call_us(roundtrip, seconds, repeats)
+    return _on_instances(REFERENCE, fmus, measure)
+
+
 # -- flexarm reproduce -------------------------------------------------------------------------------
 
 def time_reproduce(fmu_dir: Optional[Path], work_dir: Path, missing: List[str]) -> Optional[float]:
@@ -380,6 +446,10 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
                                                settings.repeats, work_dir)}
         say("right-hand sides")
         rhs = rhs_costs(settings.rhs_seconds, settings.repeats)
+        say("monolithic start")
+        mono_start = monolithic_start(settings, fmus, work_dir, missing)
+        say("FMU state")
+        roundtrip = state_roundtrip_us(fmus, settings.rhs_seconds, settings.repeats)
         say("profile")
         profile = profile_step(replace(REFERENCE, stop_time=settings.profile_time), fmus, work_dir)
         reproduce_s = time_reproduce(fmu_dir, work_dir, missing) if reproduce else None
@@ -391,11 +461,14 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
         "mono_s_per_sim_s": mono,
         "cosim_s_per_sim_s": cosim,
         "cosim_over_mono": cosim / mono if mono and cosim else None,
+        "mono_start_s_per_sim_s": mono_start["s_per_sim_s"] if mono_start else None,
+        "state_roundtrip_us": roundtrip,
         "overhead_over_bare_fmpy": {name: o["master_over_bare"] for name, o in overhead.items()},
         "rhs_us": rhs,
         "runs": runs,
         "overhead": overhead,
         "profile": profile,
+        "mono_start": mono_start,
         "missing": missing,
     }
     if reproduce:
@@ -428,7 +501,14 @@ def format_report(report: Dict[str, object]) -> str:
                          f"{r['t_end']:>8g} {_g(r['setup_s']):>8} {_g(r['us_per_step']):>9} "
                          f"{_g(r['s_per_sim_s']):>8}")
     lines += ["", f"mono s/sim s {_g(report['mono_s_per_sim_s'])}, cosim s/sim s {_g(report['cosim_s_per_sim_s'])}, "
-                  f"cosim/mono {_g(report['cosim_over_mono'])}", "",
+                  f"cosim/mono {_g(report['cosim_over_mono'])}"]
+    start = report["mono_start"]
+    if start:
+        lines += [f"monolithic over the first {_g(start['stop_time'])} s ({start['status']}, {start['macro_steps']} "
+                  f"solver steps): {_g(start['s_per_sim_s'])} s/sim s, profiled:"]
+        lines += [f"  {part:<62} {_g(seconds):>8} s {100 * start['profile']['parts_share'].get(part, 0.0):5.1f} %"
+                  for part, seconds in start["profile"]["parts_s"].items()]
+    lines += [f"plant FMU state, fmi2GetFMUstate + fmi2SetFMUstate: {_g(report['state_roundtrip_us'])} us", "",
               f"{'master overhead per step':<26} {'steps':>6} {'master us':>10} {'bare fmpy us':>13} "
               f"{'fmpy API us':>12} {'master/bare':>12}"]
     for name, o in report["overhead"].items():

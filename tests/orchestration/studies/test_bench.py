@@ -30,7 +30,8 @@ def quick_bench(fmu_dir, tmp_path_factory):
 
 def test_report_has_every_figure(quick_bench):
     report, _ = quick_bench
-    for key in ("mono_s_per_sim_s", "cosim_s_per_sim_s", "cosim_over_mono", "overhead_over_bare_fmpy", "rhs_us"):
+    for key in ("mono_s_per_sim_s", "cosim_s_per_sim_s", "cosim_over_mono", "overhead_over_bare_fmpy", "rhs_us",
+                "mono_start_s_per_sim_s", "state_roundtrip_us"):
         assert key in report, key
     assert "reproduce_s" not in report          # only with --reproduce
     assert _positive(report["cosim_s_per_sim_s"])
@@ -44,6 +45,12 @@ def test_report_has_every_figure(quick_bench):
     assert {"ArmModel.derivative", "ArmModel.mass_and_bias", "ProposedLaw.torque_and_derivative",
             "LewisLaw.torque_and_derivative"} <= set(report["rhs_us"])
     assert all(_positive(v) for v in report["rhs_us"].values())
+    assert _positive(report["state_roundtrip_us"])
+    start = report["mono_start"]
+    if start is not None:                       # the monolithic engine over the start, with its profile split
+        assert start["status"] == "completed" and start["stop_time"] > report["settings"]["stop_time"]
+        assert report["mono_start_s_per_sim_s"] == start["s_per_sim_s"] and _positive(start["s_per_sim_s"])
+        assert sum(start["profile"]["parts_s"].values()) == pytest.approx(start["profile"]["stepping_s"])
     machine = report["machine"]
     assert machine["cpu_count"] >= 1 and machine["python"] and machine["numpy"] and machine["fmpy"]
 
