@@ -37,7 +37,12 @@ treats the loop as a Filippov system (see `closed_loop`): it holds the sign betw
 e_i = 0, located on the solver's dense output (regula falsi), flips it at each crossing, and when
 joint i chatters faster than `CHATTER_INTERVAL` (half period; 5 kHz and more, above the arm's
 modes) with an amplitude below `CHATTER_AMPLITUDE`, puts it on its sliding surface with the
-equivalent torque until that torque leaves the range of the term. The sliding motion is the
+equivalent torque until that torque leaves the range of the term. The amplitude of a half-wave is
+the largest |e_i| at `PEAK_SAMPLES` points of each solver step in it. A half-wave of amplitude below
+`ROUNDING_AMPLITUDE` is no motion: next to a crossing located to `EVENT_RESOLUTION`, e_i = y_d - y is
+within the rounding of y_d and y (ulp(1 rad) = 2.2e-16), and where e_i crosses slowly its computed
+sign can flip back and forth over a few 1e-15 s; the sign follows, but such a flip is not a crossing
+of the chattering (counted as one, it would make any crossing look like chattering). The sliding motion is the
 Filippov solution, the limit of the chattering as it shrinks; it differs from the chattering
 motion by about the chattering's amplitude in e_i, and averages out its rate and torque
 oscillations. A smooth law (Lewis's, or a boundary layer phi > 0) has no events.
@@ -81,8 +86,13 @@ ATOL = 1e-8
 #: amplitude (rad) is replaced by the sliding motion (see the module docstring).
 CHATTER_INTERVAL = 1e-4
 CHATTER_AMPLITUDE = 1e-5
+#: A half-wave of e_i smaller than this (rad) is rounding noise at a crossing (see the module docstring).
+ROUNDING_AMPLITUDE = 1e-12
 #: Events are located to this time resolution (s).
 EVENT_RESOLUTION = 1e-14
+#: |e_i| is sampled at this many evenly spaced points of each solver step (the last is its end) for the
+#: chattering amplitude, so that the amplitude does not depend on how long the solver's steps are.
+PEAK_SAMPLES = 8
 
 
 class _Diverged(Exception):
@@ -206,12 +216,19 @@ class _Run:
                 self._rows_until(t_new, dense)
                 self.t, self.s = t_new, s_new
                 if loop.switching:
-                    t_mid = 0.5 * (t_old + t_new)
-                    self.peak_error = np.maximum.reduce([self.peak_error, np.abs(loop.errors(t_new, s_new)),
-                                                         np.abs(loop.errors(t_mid, dense(t_mid)))])
+                    self._record_peaks(t_old, t_new, s_new, dense)
                 if event is not None:
                     self._switch(event)
                     break
+
+    def _record_peaks(self, t_old: float, t_new: float, s_new: np.ndarray, dense) -> None:
+        """peak_error: the largest |e_i| since joint i's last crossing, sampled at `PEAK_SAMPLES` points of
+        the step that ended at (t_new, s_new)."""
+        peaks = [self.peak_error, np.abs(self.loop.errors(t_new, s_new))]
+        for k in range(1, PEAK_SAMPLES):
+            t = t_old + k * (t_new - t_old) / PEAK_SAMPLES
+            peaks.append(np.abs(self.loop.errors(t, dense(t))))
+        self.peak_error[:] = np.maximum.reduce(peaks)
 
     def _locate(self, dense, t_a: float, t_b: float, mode: Mode, candidates) -> Tuple[float, int]:
         """Earliest time in (t_a, t_b] at which a switching function of `mode` becomes negative, and
@@ -253,6 +270,9 @@ class _Run:
             self.mode = mode.with_sign(i, loop.switched_sign(t, s, mode, i))
             return
         self.crossings += 1
+        if self.peak_error[i] < ROUNDING_AMPLITUDE:  # rounding noise next to the last crossing, not a half-wave
+            self.mode = mode.with_sign(i, -mode.signs[i])
+            return
         interval, self.last_crossing[i] = t - self.last_crossing[i], t
         peak, self.peak_error[i] = self.peak_error[i], 0.0
         if interval < CHATTER_INTERVAL and peak < CHATTER_AMPLITUDE:
@@ -273,7 +293,7 @@ class _CompiledRun(_Run):
     def __init__(self, loop: ClosedLoop, record, sink, progress, stop: StopRequest, grid: List[float],
                  rtol: float, atol: float):
         super().__init__(loop, record, sink, progress, stop, grid, RK45, rtol, atol)
-        self.native = loop.compiled.run(grid, rtol, atol, EVENT_RESOLUTION, self.peak_error)
+        self.native = loop.compiled.run(grid, rtol, atol, EVENT_RESOLUTION, self.peak_error, PEAK_SAMPLES)
 
     def _segment(self, end: float) -> None:
         loop, native = self.loop, self.native

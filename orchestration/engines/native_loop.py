@@ -69,7 +69,8 @@ class RunState(ctypes.Structure):
 
     _fields_ = ([(name, ctypes.c_double) for name in ("t", "h_abs", "end", "rtol", "atol", "event_resolution",
                                                       "t_old", "t_dense")]
-                + [("started", ctypes.c_int), ("steps", ctypes.c_long), ("event", ctypes.c_int),
+                + [("started", ctypes.c_int), ("peak_samples", ctypes.c_int), ("steps", ctypes.c_long),
+                   ("event", ctypes.c_int),
                    ("t_trial", ctypes.c_double)]
                 + [(name, ctypes.c_int) for name in ("next_row", "n_grid", "n_rows", "capacity", "pending",
                                                      "pending_status")]
@@ -233,10 +234,10 @@ class CompiledLoop:
             positions.append(start + (int(np.ravel_multi_index(index, shape)) if shape else 0))
         return CompiledRecorder(self, n_columns, constants, [k for k, *_ in signals], positions)
 
-    def run(self, grid: Sequence[float], rtol: float, atol: float, event_resolution: float,
-            peak: np.ndarray) -> "CompiledRun":
+    def run(self, grid: Sequence[float], rtol: float, atol: float, event_resolution: float, peak: np.ndarray,
+            peak_samples: int) -> "CompiledRun":
         """The state of one integration over `grid` (see `CompiledRun`); `peak` is shared with the engine."""
-        return CompiledRun(self, grid, rtol, atol, event_resolution, peak)
+        return CompiledRun(self, grid, rtol, atol, event_resolution, peak, peak_samples)
 
 
 class CompiledRecorder:
@@ -266,7 +267,7 @@ class CompiledRun:
     writes on `grid` (`rows`, `row_times`, `n_rows`) and the current point (`t`, `s`)."""
 
     def __init__(self, loop: CompiledLoop, grid: Sequence[float], rtol: float, atol: float,
-                 event_resolution: float, peak: np.ndarray):
+                 event_resolution: float, peak: np.ndarray, peak_samples: int):
         lib, n = loop._lib, loop.n_states
         self._loop, self._lib = loop, lib
         self.s, self.f, self.trial = np.zeros(n), np.zeros(n), np.zeros(n)
@@ -281,7 +282,8 @@ class CompiledRun:
         ptr = c_compiler.pointer
         arrays = {"s": self.s, "f": self.f, "trial": self.trial, "grid": self.grid, "row_times": self.row_times,
                   "rows": self.rows, "peak": peak, "work": loop.work, **self._buffers}
-        self.state = RunState(rtol=rtol, atol=atol, event_resolution=event_resolution, n_grid=len(self.grid),
+        self.state = RunState(rtol=rtol, atol=atol, event_resolution=event_resolution, peak_samples=peak_samples,
+                              n_grid=len(self.grid),
                               capacity=ROW_CAPACITY, **{name: ptr(array) for name, array in arrays.items()})
         self._state_p = ctypes.byref(self.state)
 

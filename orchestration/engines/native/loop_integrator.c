@@ -43,6 +43,7 @@ typedef struct {
     double t, h_abs, end, rtol, atol, event_resolution;
     double t_old, t_dense;   /* the last step, [t_old, t_dense], whose dense output is in Q, y_old */
     int started;             /* 0: the solver starts afresh at (t, s) on the next call, like a new scipy solver */
+    int peak_samples;        /* |e_i| is sampled at this many evenly spaced points of each step (the last: its end) */
     long steps;              /* accepted steps */
     int event;               /* joint of the event that ended the last step */
     double t_trial;          /* time of the step whose state (in trial) left the sane range */
@@ -265,14 +266,16 @@ int cl_advance(const cl_loop *loop, const cl_mode *mode, cl_run *run, int max_st
         const int full = write_rows(loop, mode, run);
         memcpy(run->s, run->trial, sizeof(double) * n);
         memcpy(run->f, run->K + N_STAGES * n, sizeof(double) * n);  /* FSAL; a new solver follows an event */
-        if (loop->switching) {                                      /* max |e_i| since the last crossing */
-            double e[CL_JOINTS], e_mid[CL_JOINTS];
-            const double t_mid = 0.5 * (t_old + t_event);
+        if (loop->switching) {       /* max |e_i| since the last crossing, sampled at the step's end and inside */
+            double e[CL_JOINTS];
             cl_errors(loop, t_event, run->s, 1, e);
-            dense_at(run, t_mid, n_q, run->dense);
-            cl_errors(loop, t_mid, run->dense, 1, e_mid);
-            for (int i = 0; i < CL_JOINTS; i++)
-                run->peak[i] = max_nan(max_nan(run->peak[i], fabs(e[i])), fabs(e_mid[i]));
+            for (int i = 0; i < CL_JOINTS; i++) run->peak[i] = max_nan(run->peak[i], fabs(e[i]));
+            for (int k = 1; k < run->peak_samples; k++) {
+                const double t_k = t_old + k * (t_event - t_old) / run->peak_samples;
+                dense_at(run, t_k, n_q, run->dense);
+                cl_errors(loop, t_k, run->dense, 1, e);
+                for (int i = 0; i < CL_JOINTS; i++) run->peak[i] = max_nan(run->peak[i], fabs(e[i]));
+            }
         }
         run->t = t_event;
         if (status == CL_EVENT) run->started = 0;

@@ -8,9 +8,12 @@ import pytest
 from fmpy.util import read_csv
 
 from flexarm.orchestration import cli
-from flexarm.orchestration.engines.closed_loop import SLIDING_OMEGA, ClosedLoop, configured_slaves
+from flexarm.orchestration.cosim.master import StopRequest
+from flexarm.orchestration.cosim.progress import NoProgress
+from flexarm.orchestration.engines import monolithic
+from flexarm.orchestration.engines.closed_loop import SLIDING_OMEGA, ClosedLoop, Mode, configured_slaves
 from flexarm.orchestration.engines.monolithic import loop_eigenvalue_estimate
-from flexarm.orchestration.engines.runner import run_scenario
+from flexarm.orchestration.engines.runner import ResultSink, run_scenario
 from flexarm.orchestration.engines.scenarios import make_scenario
 from flexarm.orchestration.errors import COMPLETED, DIVERGED, ConfigurationError
 
@@ -138,3 +141,39 @@ def test_loop_eigenvalue_estimate_is_that_of_the_closed_loop_jacobian(controller
     estimate = loop_eigenvalue_estimate(scenario)
     np.testing.assert_allclose(estimate, np.max(np.abs(np.linalg.eigvals(jacobian))), rtol=1e-5)
     assert (2.0 / estimate < 1e-4) == (controller == "lewis")      # is the default step beyond 2 / |lambda|?
+
+
+def test_sliding_start_does_not_depend_on_the_solver_tolerance(fmu_dir, tmp_path):
+    """Case 2 with a payload of 0.025 kg, proposed law, alpha = 0.5: joint 1 relays about e_1 = 0 until
+    its half-waves fall below CHATTER_INTERVAL (t ~ 0.65 s), then slides. Next to a slow crossing the
+    computed sign of e_1 flips back and forth within the rounding of y_d - y; such flips are not
+    half-waves of the chattering, so the engine's tolerance changes the angles by far less than the
+    chattering's amplitude (counted as half-waves, they started the sliding 0.07 s early at rtol 1e-6
+    and moved the angles by 2e-3 rad)."""
+    scenario = make_scenario(2, "proposed", 0.5, engine="monolithic", stop_time=1.0,
+                             overrides=(("plant.m_p", "0.025"), ("plant.J_p", "0.00125")))
+    tables = []
+    for rtol in (monolithic.RTOL, monolithic.RTOL * 1e-2):
+        sink = ResultSink(tmp_path / f"rtol{rtol:g}")
+        try:
+            outcome = monolithic.simulate(scenario, fmu_dir, sink, NoProgress(), StopRequest(), rtol=rtol,
+                                          atol=monolithic.ATOL * rtol / monolithic.RTOL)
+        finally:
+            sink.close()
+        assert outcome.status == COMPLETED
+        tables.append(_table(tmp_path / f"rtol{rtol:g}"))
+    assert _max_difference(*tables, ("plant.theta[", "plant.y_tip[")) < 1e-5
+
+
+def test_a_sign_flip_within_rounding_is_no_half_wave():
+    """`_Run._switch` on a crossing whose half-wave has the amplitude of rounding noise: the sign follows,
+    the crossing time and amplitude of the last real half-wave are kept."""
+    loop = ClosedLoop(configured_slaves(make_scenario(1, "proposed", 0.0)))
+    run = monolithic._Run(loop, None, None, NoProgress(), StopRequest(), [0.0, 1.0], None, 1e-6, 1e-8)
+    run.t, run.mode = 0.5, Mode((1.0, 1.0), (False, False))
+    run.last_crossing[0], run.peak_error[0] = 0.5 - 1e-15, 1e-16
+    run._switch(0)
+    assert run.mode.signs == (-1.0, 1.0) and run.last_crossing[0] == 0.5 - 1e-15 and run.peak_error[0] == 1e-16
+    run.peak_error[0] = 1e-6                     # a real half-wave, long and large: a crossing, no sliding
+    run._switch(0)
+    assert run.mode.signs == (1.0, 1.0) and run.last_crossing[0] == 0.5 and run.peak_error[0] == 0.0
