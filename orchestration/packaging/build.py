@@ -34,6 +34,7 @@ from pythonfmu.builder import FmuBuilder
 import flexarm.fmus
 from flexarm.fmus.base.about import PACKAGE_VERSION
 from flexarm.fmus.c_compiler import find_c_compiler
+from flexarm.fmus.controller import native_library as controller_library
 from flexarm.fmus.plant import native_library
 from flexarm.orchestration.errors import BuildError
 
@@ -259,6 +260,7 @@ def build_fmu(model: str, module: str, out_dir: Path, loader: Optional[Path],
         if not _module_file(package_dir, module).is_file():
             raise BuildError(f"{model}: module {module} does not exist")
         _add_plant_library(package_dir, module)
+        _add_controller_library(package_dir, module)
         script = work_dir / f"flexarm_{model}_slave.py"
         script.write_text(_slave_script(model, module))
         raw = work_dir / "raw" / f"{model}.fmu"
@@ -294,6 +296,20 @@ def _read_stamp(out_dir: Path) -> Dict[str, str]:
     except (OSError, ValueError):
         return {}
     return stamp if isinstance(stamp, dict) else {}
+
+
+def _add_controller_library(package_dir: Path, module: str) -> None:
+    """Put the compiled controller library (see fmus.controller.native_library) into a controller's FMU.
+
+    Without a C compiler the FMU runs the library's plain-Python twin, about twenty times slower.
+    """
+    if not module.startswith("flexarm.fmus.controller."):
+        return
+    library = controller_library.cached_library()
+    if library is None:
+        warnings.warn("no C compiler: the controller FMUs will run their slow plain-Python laws")
+        return
+    shutil.copy2(library, package_dir / "controller" / "native" / controller_library.LIBRARY_NAME)
 
 
 def build_fmus(out_dir: Path = Path("build/fmus"), force: bool = False) -> Dict[str, Path]:
