@@ -7,6 +7,10 @@ One run measures, each timing the median of `Settings.repeats` repeats (fresh FM
   diverges early), at the project's default communication step. The set-up (loading and
   initializing the FMUs or models) is timed apart; ``s_per_sim_s`` is the stepping time, from the
   first result row to the last, divided by the simulated time reached;
+* the monolithic engine over the start of the reference run (`Settings.mono_start_time`, 2 s:
+  the chattering of the switching term and the start of its sliding, the costliest part of a
+  run), ``mono_start_s_per_sim_s``, with a cProfile split of that run (the compiled integration,
+  the decisions at events, the rows, the rest);
 * scaling: the reference scenario at 1x, 2x and 4x its stop time, and at 2x, 1x and 0.5x its step;
 * overhead: the Gauss-Seidel master's cost per communication step against the bare fmpy calls it
   must make (per instance: fmi2SetReal of the connected inputs, fmi2DoStep, fmi2GetReal of the
@@ -23,6 +27,8 @@ One run measures, each timing the median of `Settings.repeats` repeats (fresh FM
 * profile: cProfile of a short co-simulation of the reference scenario (Gauss-Seidel), split into the plant's,
   the controller's and the trajectory's doStep, the fmpy/binary layer around them, get/set,
   writing results, the loop itself and the set-up;
+* FMU state: microseconds of an fmi2GetFMUstate + fmi2SetFMUstate round trip (and the
+  fmi2FreeFMUstate of the copy) of the plant FMU, ``state_roundtrip_us``;
 * ``--reproduce``: wall time of ``flexarm reproduce`` in a fresh process;
 * ``--long``: the long runs of `long_runs` (minutes).
 
@@ -31,7 +37,7 @@ command) is null in the JSON and named under ``missing``. Nothing is asserted: t
 for comparing machines and versions.
 
 The code: `run` (the whole bench and its settings), `timing` (timed runs, medians, time per call),
-`overhead` (the master against bare fmpy calls), `implicit` (the implicit master's cost), `profiling` (where a run's time goes) and `report`
+`overhead` (the master against bare fmpy calls), `implicit` (the implicit master's cost), `profiling` (where a run's time goes), `monolithic_start` and `fmu_state` and `report`
 (the printed tables).
 """
 from flexarm.orchestration.studies.bench.report import format_report

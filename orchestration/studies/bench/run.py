@@ -17,7 +17,9 @@ from flexarm.orchestration.engines.runner import find_fmus
 from flexarm.orchestration.engines.scenarios import make_scenario
 from flexarm.orchestration.errors import ConfigurationError
 from flexarm.orchestration.packaging.stand_ins import build_stand_ins, stand_in_dir
+from flexarm.orchestration.studies.bench.fmu_state import state_roundtrip_us
 from flexarm.orchestration.studies.bench.implicit import GAUSS_SEIDEL, implicit_cost
+from flexarm.orchestration.studies.bench.monolithic_start import monolithic_start
 from flexarm.orchestration.studies.bench.overhead import master_overhead
 from flexarm.orchestration.studies.bench.profiling import profile_step
 from flexarm.orchestration.studies.bench.timing import machine, median_of, per_call_us, time_run
@@ -34,12 +36,13 @@ class Settings:
     profile_time: float         # s, simulated time of the profiled run
     rhs_seconds: float          # s, least time per repeat of a right-hand-side timing
     repeats: int
+    mono_start_time: float      # s, simulated time of the monolithic run over the start
 
 
 FULL = Settings(stop_time=0.1, diverging_stop_time=1.0, overhead_steps=2000, overhead_time=0.02,
-                implicit_time=0.05, profile_time=0.05, rhs_seconds=0.2, repeats=3)
+                implicit_time=0.05, profile_time=0.05, rhs_seconds=0.2, repeats=3, mono_start_time=2.0)
 QUICK = Settings(stop_time=0.004, diverging_stop_time=0.1, overhead_steps=200, overhead_time=0.002,
-                 implicit_time=0.002, profile_time=0.004, rhs_seconds=0.02, repeats=1)
+                 implicit_time=0.002, profile_time=0.004, rhs_seconds=0.02, repeats=1, mono_start_time=0.2)
 
 #: The reference scenario runs its whole stop time; the other diverges early (case 1 with the tip output).
 #: Both with the default master; the overhead and profile runs follow the Gauss-Seidel master.
@@ -74,9 +77,12 @@ def engine_runs(engine: str, settings: Settings, fmus, work_dir: Path, missing: 
 
 def rhs_costs(seconds: float, repeats: int) -> Dict[str, float]:
     """Microseconds per call of the plant's and the controllers' right-hand sides at a generic state
-    (the plant with its default N = (2, 2) modes, the laws with the paper's gains)."""
+    (the plant with its default N = (2, 2) modes, the laws with the paper's gains), and of their
+    compiled twins through ctypes when they exist (the laws', the reference closed loop's)."""
+    from flexarm.fmus.controller import native_library as controller_library
     from flexarm.fmus.controller.laws import LewisLaw, ProposedLaw
     from flexarm.fmus.plant.arm_model import ArmModel, ArmParameters
+    from flexarm.orchestration.engines.closed_loop import ClosedLoop, configured_slaves
 
     rng = np.random.default_rng(0)
     model = ArmModel(ArmParameters())
@@ -88,8 +94,18 @@ def rhs_costs(seconds: float, repeats: int) -> Dict[str, float]:
     inputs = tuple(rng.uniform(-0.5, 0.5, 2) for _ in range(5))   # e, e_dot, y_d, y_d_dot, y_d_ddot
     for law in (ProposedLaw(), LewisLaw()):
         z = law.initial_state() + 0.01 * rng.standard_normal(law.n_states)
-        costs[f"{type(law).__name__}.torque_and_derivative"] = per_call_us(
+        name = type(law).__name__
+        costs[f"{name}.torque_and_derivative"] = per_call_us(
             lambda: law.torque_and_derivative(z, *inputs), seconds, repeats)
+        native = controller_library.compiled(law)
+        if native is not None:
+            costs[f"{name}.torque_and_derivative, C"] = per_call_us(
+                lambda: native.torque_and_derivative(z, *inputs), seconds, repeats)
+    loop = ClosedLoop(configured_slaves(REFERENCE))
+    if loop.compiled is not None:
+        s, mode = loop.s0 + 1e-3 * rng.standard_normal(loop.s0.size), loop.initial_mode(0.0, loop.s0)
+        costs["ClosedLoop.derivative, C (reference)"] = per_call_us(lambda: loop.derivative(0.1, s, mode),
+                                                                    seconds, repeats)
     return costs
 
 
@@ -148,6 +164,11 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
                                  work_dir)
         say("right-hand sides")
         rhs = rhs_costs(settings.rhs_seconds, settings.repeats)
+        say("monolithic start")
+        mono_start = monolithic_start(replace(REFERENCE, engine="monolithic", stop_time=settings.mono_start_time),
+                                      settings.repeats, fmus, work_dir, missing)
+        say("FMU state")
+        roundtrip = state_roundtrip_us(REFERENCE, fmus, settings.rhs_seconds, settings.repeats)
         say("profile")
         profile = profile_step(replace(gauss_seidel, stop_time=settings.profile_time), fmus, work_dir)
         reproduce_s = time_reproduce(fmu_dir, work_dir, missing) if reproduce else None
@@ -159,6 +180,8 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
         "mono_s_per_sim_s": mono,
         "cosim_s_per_sim_s": cosim,
         "cosim_over_mono": cosim / mono if mono and cosim else None,
+        "mono_start_s_per_sim_s": mono_start["s_per_sim_s"] if mono_start else None,
+        "state_roundtrip_us": roundtrip,
         "overhead_over_bare_fmpy": {name: o["master_over_bare"] for name, o in overhead.items()},
         "implicit_over_gauss_seidel": implicit["implicit_over_gauss_seidel"],
         "rhs_us": rhs,
@@ -166,6 +189,7 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
         "overhead": overhead,
         "implicit": implicit,
         "profile": profile,
+        "mono_start": mono_start,
         "missing": missing,
     }
     if reproduce:
