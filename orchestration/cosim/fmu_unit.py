@@ -99,24 +99,30 @@ class FmuUnit:
         self._callbacks = InstanceCallbacks(self._on_log)   # must outlive the instance
         self.fmu.instantiate(callbacks=self._callbacks.functions, loggingOn=True)
 
+    @property
+    def slave(self) -> FMU2Slave:
+        """The fmpy instance, for the calls that come after `instantiate`."""
+        assert self.fmu is not None, f"{self.name} is used before it is instantiated"
+        return self.fmu
+
     def set_values(self, values: Sequence[Tuple[ModelVariable, Any]]) -> None:
         """Set start values, each with the setter of its FMI type."""
-        setters = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
-                   "Enumeration": self.fmu.setInteger, "Boolean": self.fmu.setBoolean,
-                   "String": self.fmu.setString}
+        setters = {"Real": self.slave.setReal, "Integer": self.slave.setInteger,
+                   "Enumeration": self.slave.setInteger, "Boolean": self.slave.setBoolean,
+                   "String": self.slave.setString}
         for variable, value in values:
             self.call(f"fmi2Set{variable.type} of {variable.name}", setters[variable.type],
                       [variable.valueReference], [value])
 
     def initialize(self, start_time: float, stop_time: float) -> None:
         """fmi2SetupExperiment, fmi2EnterInitializationMode, fmi2ExitInitializationMode."""
-        self.call("fmi2SetupExperiment", self.fmu.setupExperiment, startTime=start_time, stopTime=stop_time)
-        self.call("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
-        self.call("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)
+        self.call("fmi2SetupExperiment", self.slave.setupExperiment, startTime=start_time, stopTime=stop_time)
+        self.call("fmi2EnterInitializationMode", self.slave.enterInitializationMode)
+        self.call("fmi2ExitInitializationMode", self.slave.exitInitializationMode)
         self._initialized = True
 
     def read_real(self, variable: ModelVariable) -> float:
-        return self.call(f"fmi2GetReal of {variable.name}", self.fmu.getReal, [variable.valueReference])[0]
+        return self.call(f"fmi2GetReal of {variable.name}", self.slave.getReal, [variable.valueReference])[0]
 
     def call(self, function: str, method, *args, time: Optional[float] = None, **kwargs):
         """Call an fmpy method; a status worse than fmi2Warning becomes an `FmuCallError`."""
@@ -132,18 +138,18 @@ class FmuUnit:
 
     def save_state(self, time: float):
         """fmi2GetFMUstate: a handle to a copy of the instance's state, freed by `free_state`."""
-        return self.call("fmi2GetFMUstate", self.fmu.getFMUstate, time=time)
+        return self.call("fmi2GetFMUstate", self.slave.getFMUstate, time=time)
 
     def restore_state(self, state, time: float) -> None:
         """fmi2SetFMUstate: the instance goes back to the state saved in `state`."""
-        self.call("fmi2SetFMUstate", self.fmu.setFMUstate, state, time=time)
+        self.call("fmi2SetFMUstate", self.slave.setFMUstate, state, time=time)
 
     def free_state(self, state) -> None:
-        self.call("fmi2FreeFMUstate", self.fmu.freeFMUstate, state)
+        self.call("fmi2FreeFMUstate", self.slave.freeFMUstate, state)
 
     def io_functions(self):
         """The instance handle and fmpy's fmi2SetReal, fmi2GetReal and fmi2DoStep, for the step loop."""
-        fmu = self.fmu
+        fmu = self.slave
         return fmu.component, fmu.fmi2SetReal, fmu.fmi2GetReal, fmu.fmi2DoStep
 
     def close(self) -> List[str]:

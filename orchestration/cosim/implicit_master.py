@@ -244,7 +244,8 @@ class _ImplicitRun:
         torn, solver = self.torn, self.solver
         self.states = {i: self.ports[i].unit.save_state(t) for i in torn.looped}
         try:
-            U, widths = self.predictor.predict(self.view[self.interface])
+            U, predicted_widths = self.predictor.predict(self.view[self.interface])
+            widths: Optional[np.ndarray] = predicted_widths
             self._sweep(U, self.first_sweep, t, restore=False)
             self.sweeps += 1
             self._set_trailing_inputs()

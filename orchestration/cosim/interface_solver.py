@@ -73,7 +73,7 @@ class InterfaceSolver:
     """Solves U = G(U) on the master's model of one step; keeps what carries over to the next step
     (dG/dU, which components are switching) and counts its evaluations."""
 
-    def __init__(self, n: int, rtol: float, atol: float, nominal: Sequence[float]):
+    def __init__(self, n: int, rtol: float, atol: float, nominal: np.ndarray):
         self.n, self.rtol = n, rtol
         self.atol = atol * np.asarray(nominal, float)
         self.dG: Optional[np.ndarray] = None        # dG/dU
@@ -104,7 +104,7 @@ class InterfaceSolver:
         U, r = U_b.copy(), U_b - G_b
         if self.dG is None:
             self._refresh_jacobian(U, r, self.tolerance(U_b))
-        last: Dict[int, np.ndarray] = {k: U_b for k in np.flatnonzero(self.switching)}
+        last: Dict[int, np.ndarray] = {int(k): U_b for k in np.flatnonzero(self.switching)}
         for _ in range(MAX_PASSES):
             start = U.copy()
             switching = np.flatnonzero(self.switching)
@@ -145,9 +145,14 @@ class InterfaceSolver:
             dG[:, j] = np.where(agree, 0.5 * (forward + backward), one_sided)
         self.dG = dG
 
+    def _jacobian(self) -> np.ndarray:
+        """dG/dU; `solve` computes it before any pass reads it."""
+        assert self.dG is not None, "dG/dU is read before solve computed it"
+        return self.dG
+
     def _slope(self, k: int) -> float:
         """dr_k/dU_k on the smooth parts, 1 - dG_kk/dU_k (1 when it vanishes)."""
-        slope = 1.0 - self.dG[k, k]
+        slope = 1.0 - self._jacobian()[k, k]
         return slope if slope != 0.0 else 1.0
 
     # -- Newton on the smooth components -------------------------------------------------------------
@@ -181,7 +186,7 @@ class InterfaceSolver:
         smooth components stay the same)."""
         key = (self.jacobians, smooth.tobytes())
         if self._inverse[0] != key:
-            J = np.eye(smooth.size) - self.dG[np.ix_(smooth, smooth)]
+            J = np.eye(smooth.size) - self._jacobian()[np.ix_(smooth, smooth)]
             self._inverse = (key, np.linalg.pinv(J))
         return -(self._inverse[1] @ r[smooth])
 
@@ -249,7 +254,8 @@ class _Bracket:
         within `width`: the walk's first step goes that far past it."""
         self.k, self.x0, self.width, self.goal, self.slope = k, x0, width, goal, slope
         self.expected = expected
-        self.x, self.kind, self.done = x0, None, False
+        self.x, self.done = x0, False
+        self.kind: Optional[str] = None
         self.residual: Optional[np.ndarray] = None
         self.points: List[Tuple[float, np.ndarray]] = []     # the points met before the bracket
         self.reversed = False

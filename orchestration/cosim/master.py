@@ -43,7 +43,7 @@ import signal
 import threading
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Callable, Dict, Iterator, List, Optional, Protocol, Sequence, Set, Tuple
+from typing import AbstractSet, Callable, Dict, Iterator, List, Optional, Protocol, Sequence, Set, Tuple, Union
 
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Discard, fmi2False, fmi2True
@@ -58,13 +58,18 @@ MASTERS = ("jacobi", "gauss-seidel")
 GRID_RTOL = 1e-9
 
 
+# One output row as the sinks receive it: a sequence, or the ctypes array a master fills in place
+# (indexed and iterated as one).
+Row = Union[Sequence[float], "ctypes.Array[ctypes.c_double]"]
+
+
 class RowSink(Protocol):
     """Receives the results of a run, whatever engine computes them."""
 
     def begin(self, columns: Sequence[str], constants: Dict[str, float]) -> None:
         """Called once before the first row: the column names (without time) and the inquired values."""
 
-    def row(self, time: float, values: Sequence[float]) -> None:
+    def row(self, time: float, values: Row) -> None:
         """One output point; `values` follows the columns given to `begin`."""
 
 
@@ -149,7 +154,7 @@ class Port:
     rolls_back: the master may set an earlier FMU state, so doStep is told not to discard them.
     """
 
-    def __init__(self, unit: FmuUnit, plan_unit, row, upstream: Set[int], rolls_back: bool = False):
+    def __init__(self, unit: FmuUnit, plan_unit, row, upstream: AbstractSet[int], rolls_back: bool = False):
         self.component, self.set_real, self.get_real, self.do_step = unit.io_functions()
         self.unit, self.row = unit, row
         inputs = [(v.valueReference, source) for v, source in plan_unit.inputs]
@@ -196,7 +201,8 @@ def _nothing() -> None:
 
 def make_ports(plan: SystemPlan, units: Sequence[FmuUnit], row, rolls_back: bool = False) -> List[Port]:
     """The ports of the instances of `plan` in its visiting order, sharing the output row `row`."""
-    ports, upstream = [], set()
+    ports: List[Port] = []
+    upstream: Set[int] = set()
     for i in plan.order:
         plan_unit = plan.units[i]
         ports.append(Port(units[i], plan_unit, row, frozenset(upstream), rolls_back))
@@ -270,7 +276,9 @@ def step_failure(fault: StepFault, row, columns: Sequence[str], t: float, t_next
 class StepLoop(Protocol):
     """A way of stepping the system other than the fixed-step loop (`step_control.StepControl`)."""
 
-    rolls_back: bool    # whether it calls fmi2SetFMUstate to go back to an earlier time
+    @property
+    def rolls_back(self) -> bool:
+        """Whether it calls fmi2SetFMUstate to go back to an earlier time."""
 
     def check(self, plan: SystemPlan) -> None:
         """Raise ConfigurationError if the loop cannot run `plan`."""

@@ -81,8 +81,8 @@ def _nested_discard(log: Log) -> Optional[Stop]:
     """The Stop of the nested discard in a container's `log`, None if the log shows none or a nested
     call failed; a nested discard without a reason is a failure."""
     texts = [text for _, text in log]
-    calls = [(k, NESTED_CALL.match(text)) for k, text in enumerate(texts)]
-    calls = [(k, match) for k, match in calls if match]
+    matches = [(k, NESTED_CALL.match(text)) for k, text in enumerate(texts)]
+    calls = [(k, match) for k, match in matches if match]
     if any(match["status"] in ("fmi2Error", "fmi2Fatal") for _, match in calls):
         return None
     discards = [(k, match) for k, match in calls if match["function"] == "fmi2DoStep" and match["status"] == "fmi2Discard"]

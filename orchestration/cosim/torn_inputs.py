@@ -23,7 +23,7 @@ nothing of the models is known.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import List, Sequence, Tuple
+from typing import List, Sequence, Set, Tuple
 
 from flexarm.orchestration.cosim.system import SystemPlan
 
@@ -48,7 +48,9 @@ def torn_inputs(wiring: Wiring) -> TornInputs:
     """The torn inputs of a system whose instances, in their visiting order, read and write the
     row positions `wiring` gives (see `plan_wiring`)."""
     owner = {j: i for i, (_, outputs) in enumerate(wiring) for j in outputs}
-    interface, holders, upstream = set(), [], set()
+    interface: Set[int] = set()
+    holders: List[int] = []
+    upstream: Set[int] = set()
     for i, (sources, outputs) in enumerate(wiring):
         late = {j for j in sources if j not in upstream}
         if late:

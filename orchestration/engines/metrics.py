@@ -25,6 +25,7 @@ from collections import deque
 from pathlib import Path
 from typing import Deque, Dict, List, Optional, Sequence, Tuple
 
+from flexarm.orchestration.cosim.master import Row
 from flexarm.orchestration.cosim.recorder import column_name
 
 LIMIT_NAME = "plant.deflection_ratio_limit"
@@ -100,17 +101,18 @@ class LoopMetrics:
 
         def per_link(instance: str, variable: str) -> Optional[List[int]]:
             found = [at.get(column_name(instance, f"{variable}[{i}]")) for i in self.links]
-            return None if not found or None in found else found
+            positions = [k for k in found if k is not None]
+            return positions if positions and len(positions) == len(found) else None
 
         self._e = per_link("controller", "e")
         self._yd = per_link("trajectory", "y_d")
         self._ytip = per_link("plant", "y_tip")
         self._tau = per_link("controller", "tau")
         self._ratio = per_link("plant", "deflection_ratio")
-        self._delta = [[k for c, k in at.items() if c.startswith(f"plant.delta[{i};")] for i in self.links]
-        if not all(self._delta):
-            self._delta = None
-        self._tip = self._yd and self._ytip and list(zip(self._yd, self._ytip))
+        delta = [[k for c, k in at.items() if c.startswith(f"plant.delta[{i};")] for i in self.links]
+        self._delta: Optional[List[List[int]]] = delta if all(delta) else None
+        self._tip: Optional[List[Tuple[int, int]]] = \
+            list(zip(self._yd, self._ytip)) if self._yd and self._ytip else None
         self.limit = constants.get(LIMIT_NAME)
         n = len(self.links)
         self.rows = 0
@@ -126,7 +128,7 @@ class LoopMetrics:
     def _tail_start(self) -> float:
         return self.t_first + TAIL_FRACTION * (self.t_last - self.t_first)
 
-    def add(self, time: float, values: Sequence[float]) -> None:
+    def add(self, time: float, values: Row) -> None:
         if not self.rows:
             self.t_first = time
         self.rows += 1

@@ -23,10 +23,10 @@ import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, Dict, Mapping, Optional, Sequence
+from typing import Callable, Dict, Mapping, Optional, Sequence, Union
 
 from flexarm.orchestration.cosim import masters
-from flexarm.orchestration.cosim.master import Outcome, StopRequest
+from flexarm.orchestration.cosim.master import Outcome, Row, StopRequest
 from flexarm.orchestration.cosim.progress import progress_for
 from flexarm.orchestration.cosim.recorder import CsvRecorder
 from flexarm.orchestration.cosim.step_control import StepControl
@@ -53,7 +53,8 @@ class ResultSink:
         self.recorder = CsvRecorder(self.out_dir / RESULTS_CSV, columns)
         self.metrics = LoopMetrics(columns, constants)
 
-    def row(self, time: float, values: Sequence[float]) -> None:
+    def row(self, time: float, values: Row) -> None:
+        assert self.recorder is not None and self.metrics is not None, "row before begin"
         self.recorder.write(time, values)
         self.metrics.add(time, values)
 
@@ -175,13 +176,14 @@ def run_recorded(out_dir: Path, label: str, start_time: float, stop_time: float,
     return metrics
 
 
-def alpha_as_run(values: Mapping[VariableRef, object]) -> Optional[float]:
-    """alpha as run: the start value of plant.alpha (an override wins over the scenario's alpha)."""
+def alpha_as_run(values: Mapping[VariableRef, Union[str, float]]) -> Optional[float]:
+    """alpha as run: the start value of plant.alpha (an override wins over the scenario's alpha), given
+    as text or a number."""
     value = values.get(VariableRef(PLANT, "alpha"))
     return None if value is None else float(value)
 
 
-def write_json(path: Path, data: Dict[str, object]) -> None:
+def write_json(path: Path, data: Mapping[str, object]) -> None:
     """Write `data` as JSON through `write_text` (atomic; ResultsWriteError naming `path` when it fails);
     non-finite numbers become null."""
     def clean(value):

@@ -56,7 +56,7 @@ import tempfile
 import uuid
 import zipfile
 from pathlib import Path
-from typing import Dict, List, Tuple
+from typing import Any, Dict, List, Tuple, Union
 from xml.etree.ElementTree import Element, SubElement, fromstring, tostring
 
 import fmpy
@@ -64,6 +64,7 @@ from fmpy import read_model_description
 from fmpy.container_fmu import __version__ as CONTAINER_VERSION
 from fmpy.container_fmu import write_configuration
 from fmpy.container_fmu.config import Component, Configuration, Connection
+from fmpy.model_description import ModelVariable
 
 from flexarm.fmus.base.about import AUTHOR, LICENSE, PACKAGE_VERSION, generation_time
 from flexarm.orchestration.cosim.system import SystemPlan, plan_system
@@ -97,9 +98,10 @@ def _base(name: str) -> str:
     return name.split("[", 1)[0]
 
 
-def _exposed(plan: SystemPlan) -> Tuple[List[Tuple[str, object]], List[Tuple[str, object, object]]]:
+def _exposed(plan: SystemPlan) -> Tuple[List[Tuple[str, ModelVariable]], List[Tuple[str, ModelVariable, Any]]]:
     """(outputs, parameters) of the container: [(instance, nested variable)] and
-    [(instance, nested variable, start)], each in the order of the module docstring."""
+    [(instance, nested variable, start)], each in the order of the module docstring (a start value
+    as the system plan holds it: text or a number)."""
     units = {u.name: u for u in plan.units}
     outputs = [(instance, v) for instance, bases in EXPOSED_OUTPUTS for base in bases
                for v in units[instance].description.modelVariables if v.causality == "output" and _base(v.name) == base]
@@ -148,14 +150,15 @@ def _model_description(scenario: Scenario, plan: SystemPlan, output_step: float)
                                                  variability="continuous", description="Simulation time"))
     SubElement(variables[0], "Real", dict(unit="s"))
     used_units = {"s"}
-    for k, ((instance, variable, *start), name) in enumerate(zip([*outputs, *parameters], names)):
+    exposed: List[Union[Tuple[str, ModelVariable], Tuple[str, ModelVariable, Any]]] = [*outputs, *parameters]
+    for k, ((instance, variable, *start), name) in enumerate(zip(exposed, names)):
         is_output = not start
         attributes = dict(name=name, valueReference=str(k + 1),
                           description=f"{instance}: {variable.description}" if variable.description else instance,
                           causality="output" if is_output else "parameter",
                           variability=variable.variability if is_output else "fixed",
                           initial="calculated" if is_output else "exact")
-        typed = {}
+        typed: Dict[str, str] = {}
         if variable.type == "Real" and variable.unit:
             typed["unit"] = variable.unit
             used_units.add(variable.unit)

@@ -19,7 +19,7 @@ Verdicts, each with the reason in words:
 """
 from __future__ import annotations
 
-from typing import Dict, Optional
+from typing import Any, Dict, Mapping, Optional
 
 from flexarm.orchestration.cosim.implicit_master import IMPLICIT
 from flexarm.orchestration.engines.early_divergence import stability_step_limit
@@ -36,11 +36,12 @@ def similar_times(t1: float, t2: float, step: float) -> bool:
     return abs(t1 - t2) <= max(SIMILAR_TIME_RTOL * max(t1, t2), SIMILAR_TIME_STEPS * step)
 
 
-def classify(cosim: Dict[str, object], monolithic: Optional[Dict[str, object]],
+def classify(cosim: Mapping[str, Any], monolithic: Optional[Mapping[str, Any]],
              eigenvalue: Optional[float]) -> Dict[str, object]:
     """Verdict on a diverged co-simulation run.
 
-    cosim: its metrics (status, t_end, step, stop_time). monolithic: metrics of the monolithic
+    cosim: its metrics (status, t_end, step, stop_time; JSON values as metrics.json holds them, the
+    numbers read with float). monolithic: metrics of the monolithic
     run of the same scenario, or None when there is none. eigenvalue: lambda_max estimate (its
     modulus is used), or None when there is none.
     Returns {"classification", "reason", "step", "stability_step_limit"}.
@@ -51,7 +52,7 @@ def classify(cosim: Dict[str, object], monolithic: Optional[Dict[str, object]],
     unstable_hold = limit is not None and step > limit and not implicit
     if implicit:
         hold = "the implicit master holds the inputs consistent with each step's end, not those of its start"
-    elif limit is None:
+    elif limit is None or eigenvalue is None:       # no eigenvalue, no limit (stability_step_limit)
         hold = "no loop eigenvalue estimate"
     else:
         hold = (f"step h = {step:g} s {'>' if unstable_hold else '<='} 2/|lambda_max| = {limit:.3g} s "

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import matplotlib
 
@@ -26,8 +26,11 @@ from flexarm.orchestration.engines.scenarios import LINKS, make_scenario
 from flexarm.orchestration.errors import COMPLETED, DIVERGED
 
 DPI = 130
-STYLE = {"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10, "legend.fontsize": 8.5,
+#: rc parameters of every figure (keys typed Any: matplotlib's stubs take a Literal of the rc names)
+STYLE: Dict[Any, Any] = {"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10, "legend.fontsize": 8.5,
          "axes.grid": True, "grid.alpha": 0.3, "lines.linewidth": 1.3}
+#: A scenario's entry of the `reproduce` summary: its metrics, evidence and files, JSON values by name.
+Entry = Mapping[str, Any]
 CONTROLLER_TITLES = {"lewis": "extended Lewis NN controller (11)", "proposed": "proposed NN controller (8)"}
 LINK_COLOURS = ("tab:blue", "tab:orange")
 MODE_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:brown")
@@ -63,7 +66,7 @@ FIGURES = (
 )
 
 
-def _status_note(entry: Mapping[str, object]) -> str:
+def _status_note(entry: Entry) -> str:
     """What happened to the run, for the figure's title."""
     status = entry["status"]
     if status == COMPLETED:
@@ -77,7 +80,7 @@ def _status_note(entry: Mapping[str, object]) -> str:
     return note
 
 
-def _markers(entry: Mapping[str, object]) -> List[Tuple[float, str, dict]]:
+def _markers(entry: Entry) -> List[Tuple[float, str, dict]]:
     """Vertical lines of a run: small-deflection bound passed, divergence (or other early end)."""
     lines = []
     if entry.get("t_invalid") is not None:
@@ -92,7 +95,7 @@ def _markers(entry: Mapping[str, object]) -> List[Tuple[float, str, dict]]:
     return lines
 
 
-def _decorate(ax, entry: Mapping[str, object], legend: bool) -> None:
+def _decorate(ax, entry: Entry, legend: bool) -> None:
     """Time range up to the stop time, event lines, legend (with the event lines if `legend`); a
     run that ended within the first ZOOM_FRACTION of the stop time gets an inset of its time range."""
     stop, t_end = float(entry["stop_time"]), float(entry["t_end"])
@@ -113,7 +116,7 @@ def _decorate(ax, entry: Mapping[str, object], legend: bool) -> None:
     ax.legend(loc="upper right" if zoom else "best", framealpha=0.85)
 
 
-def _unavailable(ax, entry: Optional[Mapping[str, object]]) -> None:
+def _unavailable(ax, entry: Optional[Entry]) -> None:
     status = "the run is not part of this batch" if entry is None else _status_note(entry)
     ax.text(0.5, 0.5, f"no results: {status}", transform=ax.transAxes, ha="center", va="center",
             color="0.4")
@@ -121,7 +124,7 @@ def _unavailable(ax, entry: Optional[Mapping[str, object]]) -> None:
         ax.set_xlim(0.0, float(entry["stop_time"]))
 
 
-def _load(entry: Optional[Mapping[str, object]], out_dir: Path) -> Optional[Results]:
+def _load(entry: Optional[Entry], out_dir: Path) -> Optional[Results]:
     if entry is None or "results_csv" not in entry:
         return None
     results = read_results(out_dir / entry["results_csv"])
@@ -135,7 +138,7 @@ def _mode_columns(results: Results, link: int) -> List[Tuple[int, str]]:
     return used or columns[:1]
 
 
-def draw_run(entry: Optional[Mapping[str, object]], out_dir: Path, title: str) -> plt.Figure:
+def draw_run(entry: Optional[Entry], out_dir: Path, title: str) -> plt.Figure:
     """The four panels of Figs. 2, 3, 5, 6, 8, 9 for one run."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 6.6), sharex=True)
     results = _load(entry, out_dir)
@@ -145,7 +148,7 @@ def draw_run(entry: Optional[Mapping[str, object]], out_dir: Path, title: str) -
     for (letter, kind, link), ax in zip(panels, axes.flat):
         what = f"({letter}) {'Tip position' if kind == 'tip' else 'Flexible modes'} of link {link}"
         ax.set_title(what)
-        if results is None:
+        if results is None or entry is None:        # no entry, no results (`_load`)
             _unavailable(ax, entry)
             continue
         t = results.time
@@ -169,7 +172,7 @@ def draw_run(entry: Optional[Mapping[str, object]], out_dir: Path, title: str) -
     return fig
 
 
-def draw_errors(entries: Sequence[Optional[Mapping[str, object]]], controllers: Sequence[str], out_dir: Path,
+def draw_errors(entries: Sequence[Optional[Entry]], controllers: Sequence[str], out_dir: Path,
                 title: str) -> plt.Figure:
     """Figs. 4 and 7: tip tracking errors y_d - y_tip of both links, one panel per controller."""
     fig, axes = plt.subplots(len(entries), 1, figsize=(11, 6.0), sharex=True, squeeze=False)
@@ -178,7 +181,7 @@ def draw_errors(entries: Sequence[Optional[Mapping[str, object]]], controllers: 
         what = f"({letter}) Tracking error with the {CONTROLLER_TITLES[controller]}"
         ax.set_title(what + (f" - {_status_note(entry)}" if entry else ""))
         results = _load(entry, out_dir)
-        if results is None:
+        if results is None or entry is None:        # no entry, no results (`_load`)
             _unavailable(ax, entry)
             continue
         for link in range(1, LINKS + 1):
@@ -200,9 +203,9 @@ def _figure_title(spec: FigureSpec) -> str:
     return f"Fig. {number}. Simulation results for case {case} with the {CONTROLLER_TITLES[controller]}, α = {alpha:g}"
 
 
-def draw_all(entries: Sequence[Mapping[str, object]], out_dir: Path) -> List[Path]:
+def draw_all(entries: Sequence[Entry], out_dir: Path) -> List[Path]:
     """Write fig2.png .. fig9.png into `out_dir` from the entries of `reproduce` (by ``name``)."""
-    by_name: Dict[str, Mapping[str, object]] = {e["name"]: e for e in entries}
+    by_name: Dict[str, Entry] = {e["name"]: e for e in entries}
     paths = []
     with plt.rc_context(STYLE):
         for spec in FIGURES:

@@ -34,7 +34,7 @@ import sys
 import tempfile
 from dataclasses import replace
 from pathlib import Path
-from typing import Dict, List, Mapping, Optional, Sequence
+from typing import Any, Dict, List, Mapping, Optional, Sequence, TypedDict
 
 import numpy as np
 from fmpy import read_model_description
@@ -197,9 +197,10 @@ def fmu_energy_drift(fmu: Path, duration: float = ENERGY_TIME, step: float = ENE
         used = {name: unit.read_real(variables[name]) for name in ("rtol", "atol")}
         energy = variables["energy"]
         e0 = unit.read_real(energy)
-        worst, samples = 0.0, []
+        worst = 0.0
+        samples: List[Dict[str, float]] = []
         for k in range(n_steps):
-            unit.call("fmi2DoStep", unit.fmu.doStep, k * step, step, time=k * step)
+            unit.call("fmi2DoStep", unit.slave.doStep, k * step, step, time=k * step)
             worst = max(worst, abs(unit.read_real(energy) - e0) / e0)
             while len(samples) < len(checkpoints) and checkpoints[len(samples)] <= k + 1:
                 samples.append({"t": (k + 1) * step, "relative_drift": worst})
@@ -208,10 +209,23 @@ def fmu_energy_drift(fmu: Path, duration: float = ENERGY_TIME, step: float = ENE
     return {"duration": duration, "step": step, **used, "relative_drift": worst, "samples": samples}
 
 
-def energy_drifts(plant_fmu: Path, duration: float = ENERGY_TIME, say=lambda line: None) -> List[Dict[str, object]]:
+class EnergyCheck(TypedDict):
+    """One set of ENERGY_TOLERANCES (by name) and the model's and the FMU's energy drift with it."""
+    tolerances: str
+    model: Dict[str, Any]
+    fmu: Dict[str, Any]
+
+
+class LongRuns(TypedDict):
+    """The report of `long_runs`: the `closed_loop_check` of each paper scenario, the energy checks."""
+    closed_loop: List[Dict[str, Any]]
+    energy: List[EnergyCheck]
+
+
+def energy_drifts(plant_fmu: Path, duration: float = ENERGY_TIME, say=lambda line: None) -> List[EnergyCheck]:
     """The energy check of the module docstring: the model's and the FMU's drift with each set of
     ENERGY_TOLERANCES."""
-    results = []
+    results: List[EnergyCheck] = []
     for name, tolerances in ENERGY_TOLERANCES.items():
         say(f"energy of the free arm, {name} tolerances")
         results.append({"tolerances": name, "model": model_energy_drift(duration, tolerances),
@@ -219,7 +233,7 @@ def energy_drifts(plant_fmu: Path, duration: float = ENERGY_TIME, say=lambda lin
     return results
 
 
-def long_runs(fmus: Mapping[str, Path], say=lambda line: None) -> Dict[str, object]:
+def long_runs(fmus: Mapping[str, Path], say=lambda line: None) -> LongRuns:
     """Every check of the module docstring at full length (minutes)."""
     with tempfile.TemporaryDirectory(prefix="flexarm_long_") as work:
         runs = []
@@ -229,7 +243,7 @@ def long_runs(fmus: Mapping[str, Path], say=lambda line: None) -> Dict[str, obje
     return {"closed_loop": runs, "energy": energy_drifts(Path(fmus[PLANT_MODEL]), say=say)}
 
 
-def format_long_runs(report: Dict[str, object]) -> str:
+def format_long_runs(report: LongRuns) -> str:
     lines = [f"{'long run':<26} {'status':<10} {'t_end s':>8} {'W growth':>9} {'V growth':>9} "
              f"{'bounded':>8} {'RSS +MB':>8} {'rows':>7}"]
     for r in report["closed_loop"]:

@@ -21,12 +21,12 @@ behaviour rather than the transient. Thresholds, in the units of the tip angle:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from flexarm.orchestration.engines.metrics import TAIL_FRACTION
 from flexarm.orchestration.errors import COMPLETED, DIVERGED
 from flexarm.orchestration.studies.divergence import ARM, COSIMULATION
-from flexarm.orchestration.studies.figures import FIGURES
+from flexarm.orchestration.studies.figures import FIGURES, Entry
 
 #: rad; 1 mrad is 0.5 mm at the tip of a 0.5 m link.
 ZERO_TIP_ERROR = 1e-3
@@ -37,7 +37,6 @@ PASS, FAIL, NA = "pass", "fail", "n/a"
 MONOLITHIC = "monolithic"
 REPRODUCED, NOT_REPRODUCED, NOT_ASSESSABLE = "reproduced", "not reproduced", "not assessable"
 
-Entry = Mapping[str, object]
 Check = Callable[[Entry], Tuple[str, str]]
 
 
@@ -318,7 +317,7 @@ def _explicit_section(entries: Sequence[Entry]) -> List[str]:
     return lines
 
 
-def _claims_section(claims: Sequence[Mapping[str, object]]) -> List[str]:
+def _claims_section(claims: Sequence[Mapping[str, Any]]) -> List[str]:
     lines = []
     for c in claims:
         lines += [f"### Claim {c['number']}: {c['verdict']}", "", f"- Paper: {c['paper']}",
@@ -334,8 +333,8 @@ def _claims_section(claims: Sequence[Mapping[str, object]]) -> List[str]:
     return lines
 
 
-def render(summary: Mapping[str, object]) -> str:
-    """report.md from the summary written to DIR/metrics.json by `reproduce`."""
+def render(summary: Mapping[str, Any]) -> str:
+    """report.md from the summary written to DIR/metrics.json by `reproduce` (JSON values by name)."""
     settings, entries = summary["settings"], summary["scenarios"]
     lines = ["# Reproduction of section 5 (Tang, Sun, Sun, Hu, IJCAS 2006)", "",
              f"Co-simulation runs to t = {settings['stop_time']:g} s with communication step "

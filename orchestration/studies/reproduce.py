@@ -30,7 +30,7 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Dict, List, Mapping, Optional
+from typing import Any, Dict, List, Mapping, Optional, TypedDict
 
 import numpy as np
 
@@ -64,7 +64,8 @@ HEARTBEAT_S = 60.0
 
 
 # ---- work done in the worker processes ---------------------------------------------------------------
-_started = None  # in a worker: the queue on which it announces each task it starts
+#: in a worker: the queue on which it announces each task it starts
+_started: Optional[multiprocessing.Queue[str]] = None
 RUN, EVIDENCE, EXPLICIT = "run", "evidence", "explicit"
 
 
@@ -72,7 +73,13 @@ def _task_label(kind: str, name: str) -> str:
     return name if kind == RUN else f"{name} ({kind})"
 
 
-def _init_worker(started) -> None:
+def _announce(kind: str, name: str) -> None:
+    """Tell the parent that this worker starts the task `kind` of scenario `name`."""
+    assert _started is not None, "a task runs outside a worker that _init_worker prepared"
+    _started.put(_task_label(kind, name))
+
+
+def _init_worker(started: multiprocessing.Queue[str]) -> None:
     """Workers leave Ctrl-C to the run in progress (`master.StopRequest`) and to the parent, and
     announce the tasks they start on `started`, so the parent knows what is running."""
     global _started
@@ -81,12 +88,12 @@ def _init_worker(started) -> None:
 
 
 def _cosim_task(scenario: Scenario, out_dir: Path, fmus: Mapping[str, Path]) -> Dict[str, object]:
-    _started.put(_task_label(RUN, scenario.name))
+    _announce(RUN, scenario.name)
     return run_scenario(scenario, out_dir, fmus=fmus, quiet=True)
 
 
 def _explicit_task(scenario: Scenario, master: str, out_dir: Path, fmus: Mapping[str, Path]) -> Dict[str, object]:
-    _started.put(_task_label(f"{EXPLICIT} {master}", scenario.name))
+    _announce(f"{EXPLICIT} {master}", scenario.name)
     return explicit_entry(scenario.name, master, run_scenario(replace(scenario, master=master), out_dir / master,
                                                               fmus=fmus, quiet=True))
 
@@ -103,7 +110,7 @@ def _explicit_masters(scenario: Scenario) -> List[str]:
 
 def _evidence_task(scenario: Scenario, cosim: Dict[str, object], out_dir: Path,
                    fmus: Mapping[str, Path]) -> Dict[str, object]:
-    _started.put(_task_label(EVIDENCE, scenario.name))
+    _announce(EVIDENCE, scenario.name)
     return divergence_evidence(scenario, cosim, out_dir, fmus)
 
 
@@ -279,8 +286,16 @@ def stored_runs(scenarios: List[Scenario], out_dir: Path) -> Dict[str, Dict[str,
     return entries
 
 
+class Summary(TypedDict):
+    """What `reproduce` writes to metrics.json: the runs' settings, one entry per scenario (its
+    metrics, evidence and files, JSON values by name) and the paper's claims with their verdicts."""
+    settings: Dict[str, object]
+    scenarios: List[Dict[str, Any]]
+    claims: List[Dict[str, Any]]
+
+
 def reproduce(out_dir: Path, fmus: Optional[Mapping[str, Path]], *, stop_time: float = DEFAULT_STOP_TIME,
-              step: float = DEFAULT_STEP, workers: Optional[int] = None, quiet: bool = True) -> Dict[str, object]:
+              step: float = DEFAULT_STEP, workers: Optional[int] = None, quiet: bool = True) -> Summary:
     """Run the six scenarios of section 5 into `out_dir` and write Figs. 2-9, DIR/metrics.json and
     DIR/report.md.
 
@@ -295,7 +310,7 @@ def reproduce(out_dir: Path, fmus: Optional[Mapping[str, Path]], *, stop_time: f
 
 
 def _reproduce(out_dir: Path, fmus: Optional[Mapping[str, Path]], stop_time: float, step: float,
-               workers: Optional[int], quiet: bool) -> Dict[str, object]:
+               workers: Optional[int], quiet: bool) -> Summary:
     workers = workers or os.cpu_count() or 1
     progress = _Progress(quiet)
     scenarios = paper_scenarios(stop_time=stop_time, step=step)
@@ -307,7 +322,7 @@ def _reproduce(out_dir: Path, fmus: Optional[Mapping[str, Path]], stop_time: flo
         entries = run_all(scenarios, out_dir, fmus, workers, progress)
     summary_entries = []
     for s in scenarios:
-        entry = {"name": s.name, **entries[s.name], "zeros": zeros_summary(s)}
+        entry: Dict[str, Any] = {"name": s.name, **entries[s.name], "zeros": zeros_summary(s)}
         csv_path = out_dir / s.name / RESULTS_CSV
         if entry["status"] != NOT_RUN and csv_path.is_file():
             entry["results_csv"] = Path(s.name, RESULTS_CSV).as_posix()
@@ -317,7 +332,7 @@ def _reproduce(out_dir: Path, fmus: Optional[Mapping[str, Path]], stop_time: flo
         if monolithic.get("available") and (out_dir / monolithic["results_csv"]).is_file():
             monolithic.update(deflection_evidence(out_dir / monolithic["results_csv"]))
         summary_entries.append(entry)
-    summary = {"settings": {"stop_time": stop_time, "step": step, "workers": workers,
+    summary: Summary = {"settings": {"stop_time": stop_time, "step": step, "workers": workers,
                             "master": scenarios[0].master},
                "scenarios": summary_entries, "claims": report.assess_claims(summary_entries)}
     write_json(out_dir / SUMMARY_JSON, summary)

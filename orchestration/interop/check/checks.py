@@ -10,7 +10,7 @@ import traceback
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Dict, Optional, Sequence
+from typing import Any, Callable, Dict, Optional, Sequence, TypedDict
 
 import numpy as np
 from fmpy import read_model_description, simulate_fmu
@@ -119,22 +119,30 @@ def check_c_host(subject: Subject) -> Result:
     return Result(OK)
 
 
+class _Progress(TypedDict):
+    """How far fmpy's simulate_fmu got (`check_simulate`): the last step's end, the number of messages
+    logged until then, and fmpy's recorder of the results."""
+    time: float
+    mark: int
+    recorder: Any
+
+
 def check_simulate(subject: Subject) -> Result:
     start, step = default_experiment(subject.md)
     stop = float(subject.md.defaultExperiment.stopTime)
     if subject.stop_time is not None:
         stop = start + step * max(1, round((subject.stop_time - start) / step))
-    progress = dict(time=start, mark=0, recorder=None)
+    progress: _Progress = {"time": start, "mark": 0, "recorder": None}
 
     def step_finished(time, recorder) -> bool:
         # fmpy retries a discarded step of an FMU that does not declare itself terminated: end there
         progress["recorder"] = recorder
         if time <= progress["time"]:
             return False
-        progress.update(time=time, mark=len(fmu.messages))
+        progress["time"], progress["mark"] = time, len(fmu.messages)
         return True
 
-    stopped = None
+    stopped: Optional[Stop] = None
     with subject.instance("simulate") as fmu:
         try:
             result = simulate_fmu(str(fmu.unzip_dir), stop_time=stop, model_description=subject.md,
@@ -264,9 +272,10 @@ def check_ssp_simulate(subject: Subject) -> Result:
     try:
         result = simulate_with_fmpy(subject.path, stop_time=subject.stop_time, run_log=run_log)
     except FMICallException as error:
-        if run_log.component is None:           # not a step: instantiation or initialization
-            raise
-        stopped = discard_stop(error.status, run_log.step_messages(), run_log.time, instance=run_log.component)
+        if run_log.component is None or run_log.time is None:   # not a step: instantiation or initialization
+            raise                                                # (a step sets both)
+        stopped: Optional[Stop] = discard_stop(error.status, run_log.step_messages(), run_log.time,
+                                               instance=run_log.component)
     else:
         stopped = None
     if run_log.non_finite is not None:

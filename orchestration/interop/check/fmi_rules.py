@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
-from typing import Callable, Dict, List, Optional
+from typing import Callable, List, Mapping, Optional, Set
 
 GENERATION_ATTRIBUTES = ("description", "author", "license", "version", "generationTool", "generationDateAndTime")
 
@@ -60,7 +60,7 @@ def model_description_problems(xml: bytes, container: bool = False) -> List[str]
     return problems
 
 
-def _variable_problems(variable: ET.Element, units: Dict[str, set]) -> List[str]:
+def _variable_problems(variable: ET.Element, units: Mapping[Optional[str], Set[Optional[str]]]) -> List[str]:
     name = variable.get("name")
     causality = variable.get("causality", "local")
     variability = variable.get("variability", "continuous")
@@ -85,7 +85,7 @@ def _variable_problems(variable: ET.Element, units: Dict[str, set]) -> List[str]
         problems.append(f"{name}: {causality} with initial {effective} needs a start value")
     if not needs_start and has_start:
         problems.append(f"{name}: a start value is not allowed with initial {effective}")
-    if kind == "Real":
+    if typed is not None and kind == "Real":
         unit = typed.get("unit")
         if not unit:
             problems.append(f"{name}: a Real variable without unit")
@@ -98,6 +98,12 @@ def _variable_problems(variable: ET.Element, units: Dict[str, set]) -> List[str]
 
 def _indices(text: Optional[str]) -> Optional[List[int]]:
     return None if text is None else [int(item) for item in text.split()]
+
+
+def _index(unknown: ET.Element) -> int:
+    """The index of a ModelStructure Unknown, an attribute the FMI schema requires (and the ``validate``
+    check, run before, checks), as is a ScalarVariable's name."""
+    return int(unknown.attrib["index"])
 
 
 def _structure_problems(structure: Optional[ET.Element], variables: List[ET.Element]) -> List[str]:
@@ -123,9 +129,9 @@ def _structure_problems(structure: Optional[ET.Element], variables: List[ET.Elem
     knowns = {"Outputs": lambda i: causality(i) == "input", "InitialUnknowns": is_known_at_initialization}
     for section, wanted in expected.items():
         unknowns = structure.findall(f"{section}/Unknown")
-        listed = [int(u.get("index")) for u in unknowns]
+        listed = [_index(u) for u in unknowns]
         if listed != wanted:
-            missing = [by_index[i].get("name") for i in wanted if i not in listed]
+            missing = [by_index[i].attrib["name"] for i in wanted if i not in listed]
             extra = [str(i) for i in listed if i not in wanted]
             problems.append(f"ModelStructure/{section} must list {len(wanted)} variables in index order"
                             + (f"; missing {', '.join(missing[:5])}" if missing else "")
@@ -136,7 +142,7 @@ def _structure_problems(structure: Optional[ET.Element], variables: List[ET.Elem
 
 
 def _dependency_problems(section: str, unknown: ET.Element, by_index, is_known: Callable[[int], bool]) -> List[str]:
-    index = int(unknown.get("index"))
+    index = _index(unknown)
     name = by_index[index].get("name") if index in by_index else f"index {index}"
     try:
         dependencies = _indices(unknown.get("dependencies"))

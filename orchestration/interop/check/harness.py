@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Dict, List, Sequence, Tuple
+from typing import Dict, List, Sequence, Tuple, Union
 
 import numpy as np
 from fmpy import extract, read_model_description
@@ -119,7 +119,7 @@ def run_steps(fmu: FmpyInstance, t0: float, sizes: Sequence[float], inputs: Dict
     return np.array(rows, dtype=float)
 
 
-def require_finite(rows: np.ndarray, times: Sequence[float]) -> None:
+def require_finite(rows: np.ndarray, times: Union[Sequence[float], np.ndarray]) -> None:
     """CheckFailed naming the first of `times` whose row of outputs is not finite."""
     bad = ~np.all(np.isfinite(rows.reshape(len(times), -1)), axis=1)
     if np.any(bad):

@@ -25,7 +25,7 @@ import re
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Tuple, Union
 
 import matplotlib
 
@@ -33,6 +33,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 from matplotlib.colors import LogNorm  # noqa: E402
 from matplotlib.ticker import NullLocator  # noqa: E402
+
+if TYPE_CHECKING:
+    from matplotlib.typing import HashableList
 
 from flexarm.orchestration.engines.runner import write_text  # noqa: E402
 from flexarm.orchestration.engines.scenarios import LINKS  # noqa: E402
@@ -67,9 +70,15 @@ def _number(text: str) -> Optional[float]:
     return value if math.isfinite(value) else None
 
 
+def _all_known(values: Sequence[Optional[float]]) -> Optional[List[float]]:
+    """`values` if none of them is None, else None."""
+    known = [v for v in values if v is not None]
+    return known if len(known) == len(values) else None
+
+
 def tail_tip_error(row: Dict[str, str]) -> Optional[float]:
-    values = [_number(row.get(f"tail_max_tip_error[{i}]", "")) for i in range(1, LINKS + 1)]
-    return max(values) if values and None not in values else None
+    values = _all_known([_number(row.get(f"tail_max_tip_error[{i}]", "")) for i in range(1, LINKS + 1)])
+    return max(values) if values else None
 
 
 def _slug(label: str) -> str:
@@ -136,7 +145,8 @@ def _metrics_vs(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric
     has no error over the whole time to show."""
     curves = _series(axis, groups, numeric, categorical)
     metrics = [("tail_max_tip_error", "tail max |y_d - y_tip| (rad)"), ("rms_tip_error", "RMS tip error (rad)")]
-    mosaic = [[f"{metric}[{link}]" for link in range(1, LINKS + 1)] for metric, _ in metrics] + [["status"] * LINKS]
+    mosaic: List[HashableList[str]] = [[f"{metric}[{link}]" for link in range(1, LINKS + 1)] for metric, _ in metrics]
+    mosaic.append(["status" for _ in range(LINKS)])
     fig, panels = plt.subplot_mosaic(mosaic, figsize=(5 * LINKS + 1, 8.5 + 0.22 * len(curves)), layout="constrained",
                                      height_ratios=[3, 3, 0.6 + 0.25 * len(curves)])
     styles = [(f"C{n % 10}", ("-", "--", ":")[n // 10 % 3]) for n in range(len(curves))]
@@ -145,9 +155,9 @@ def _metrics_vs(axis: PlotAxis, groups: Dict[str, List[Dict[str, str]]], numeric
             panel = panels[f"{metric}[{link}]"]
             plotted: List[float] = []
             for (name, rows, joined), (colour, line) in zip(curves, styles):
-                points = sorted((_coordinate(r, axis), _number(r.get(f"{metric}[{link}]", "")))
-                                for r in rows if r["status"] in BOUNDED)
-                points = [(x, y) for x, y in points if x is not None and y is not None]
+                pairs = sorted((_coordinate(r, axis), _number(r.get(f"{metric}[{link}]", "")))
+                               for r in rows if r["status"] in BOUNDED)
+                points = [(x, y) for x, y in pairs if x is not None and y is not None]
                 if points:
                     panel.plot(*zip(*points), marker="o", ls=line if joined else "", color=colour, ms=4)
                     plotted += [y for _, y in points]
@@ -198,15 +208,16 @@ def _cell(rows: Sequence[Dict[str, str]]) -> Cell:
     diverged = [_number(r.get("t_end", "")) for r in rows if r["status"] not in BOUNDED]
     if diverged:
         return Cell("div", t_end=min((t for t in diverged if t is not None), default=None))
-    errors = [tail_tip_error(r) for r in rows]
-    return Cell("bounded", error=None if None in errors else max(errors),
+    errors = _all_known([tail_tip_error(r) for r in rows])
+    return Cell("bounded", error=None if errors is None else max(errors),
                 invalid=any(r.get("t_invalid", "") != "" for r in rows))
 
 
 def _stability_map(maps: List[Tuple[str, PlotAxis, PlotAxis, List[Dict[str, str]]]], path: Path) -> None:
-    errors = [tail_tip_error(r) for *_, rows in maps for r in rows if r["status"] in BOUNDED]
-    errors = [e for e in errors if e is not None and e > 0]
-    norm = LogNorm(min(errors), max(errors) if max(errors) > min(errors) else 10 * min(errors)) if errors else None
+    errors = [e for *_, rows in maps for r in rows if r["status"] in BOUNDED
+              and (e := tail_tip_error(r)) is not None and e > 0]
+    lowest = min(errors, default=0.0)       # the colour scale's lower end (unused without errors)
+    norm = LogNorm(lowest, max(errors) if max(errors) > lowest else 10 * lowest) if errors else None
     colormap = plt.get_cmap("viridis")
     columns = min(len(maps), MAP_COLUMNS)
     rows_of_panels = math.ceil(len(maps) / columns)
@@ -215,8 +226,8 @@ def _stability_map(maps: List[Tuple[str, PlotAxis, PlotAxis, List[Dict[str, str]
     for panel in panels.flat[len(maps):]:
         panel.set_visible(False)
     for panel, (name, x_axis, y_axis, rows) in zip(panels.flat, maps):
-        xs = sorted({_number(r[x_axis.column]) for r in rows} - {None})
-        ys = sorted({_number(r[y_axis.column]) for r in rows} - {None})
+        xs = sorted({x for r in rows if (x := _number(r[x_axis.column])) is not None})
+        ys = sorted({y for r in rows if (y := _number(r[y_axis.column])) is not None})
         for i, x in enumerate(xs):
             for j, y in enumerate(ys):
                 here = [r for r in rows if _number(r[x_axis.column]) == x and _number(r[y_axis.column]) == y]
@@ -224,8 +235,9 @@ def _stability_map(maps: List[Tuple[str, PlotAxis, PlotAxis, List[Dict[str, str]
                     continue
                 cell = _cell(here)
                 text_colour = "white"
+                colour: Union[str, Tuple[float, float, float, float]]
                 if cell.status == "bounded" and cell.error is not None and norm is not None:
-                    shade = float(norm(max(cell.error, norm.vmin)))
+                    shade = float(norm(max(cell.error, lowest)))
                     colour, text = colormap(shade), f"{cell.error:.2g}"
                     text_colour = "black" if shade > 0.6 else "white"   # viridis is light at the top
                 elif cell.status == "div":
@@ -259,12 +271,12 @@ def _summary(description: str, rows: Sequence[Dict[str, str]], axes: Sequence[Pl
     lines += [f"{len(rows)} runs: " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) + ".", ""]
     lines += ["Tail tip error: max over the links of the largest |y_d - y_tip| over the last quarter of a run.", ""]
     for name, members in groups.items():
-        bounded = [(tail_tip_error(r), r) for r in members if r["status"] in BOUNDED and tail_tip_error(r) is not None]
+        bounded = [(e, r) for r in members if r["status"] in BOUNDED and (e := tail_tip_error(r)) is not None]
         line = f"- **{name}**: {len(members)} runs, {len(bounded)} completed"
         if bounded:
-            error, best = min(bounded, key=lambda pair: pair[0])
+            lowest, best = min(bounded, key=lambda pair: pair[0])
             where = ", ".join(f"{a.label} = {best[a.column]}" for a in axes if best.get(a.column, "") != "")
-            line += f"; lowest tail tip error {error:.3g} rad at {where}"
+            line += f"; lowest tail tip error {lowest:.3g} rad at {where}"
         lines.append(line)
     lines.append("")
     if len(rows) <= MAX_TABLE_ROWS:

@@ -74,7 +74,8 @@ class Distribution:
             low, high = self.arguments
             return float(math.exp(rng.uniform(math.log(low), math.log(high))))
         if self.kind == "integers":
-            return int(rng.integers(*self.arguments, endpoint=True))
+            low, high = self.arguments            # whole numbers, low <= high (`_distribution`)
+            return int(rng.integers(low, high, endpoint=True))
         return self.arguments[int(rng.integers(len(self.arguments)))]
 
 
