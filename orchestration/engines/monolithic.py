@@ -16,7 +16,12 @@ one-step method restarts at an event at no cost, where LSODA (the method used be
 history at each of the thousands of events of the start. Case 1, proposed, alpha = 0, over 20 s:
 RK45 takes 15288 steps, LSODA 28969; against RK45 at tolerances a thousand times tighter, RK45's
 angles are within 2.3e-6 rad and LSODA's within 2.5e-5 rad (the largest differences are in the
-chattering start; after 1 s they are 7e-9 and 1.6e-7 rad). Any method of `METHODS` can be chosen.
+chattering start; after 1 s they are 7e-9 and 1.6e-7 rad). At the trajectory's stop (t_switch) the
+rates of y_d jump and the sliding joints leave and re-enter their surfaces in an order that the
+drift of the sliding constraints (about 1e-10 rad) decides, so for some seconds after it the
+solution can depend on the tolerance by about 1e-4 rad, with either method (case 2 with a payload of
+0.025 kg, alpha = 0.5: RK45 and LSODA both within 1.2e-4 rad of the tight solution after t_switch,
+within 4e-7 and 1.6e-5 rad before it). Any method of `METHODS` can be chosen.
 The integration is split at the trajectory's switch time t_switch (the derivatives of y_d jump
 there; the segment before it sees the trajectory's left limit) and restarted at every event of the
 switching term.
@@ -293,6 +298,7 @@ class _CompiledRun(_Run):
     def __init__(self, loop: ClosedLoop, record, sink, progress, stop: StopRequest, grid: List[float],
                  rtol: float, atol: float):
         super().__init__(loop, record, sink, progress, stop, grid, RK45, rtol, atol)
+        assert loop.compiled is not None, "the compiled run needs the closed-loop library"
         self.native = loop.compiled.run(grid, rtol, atol, EVENT_RESOLUTION, self.peak_error, PEAK_SAMPLES)
 
     def _segment(self, end: float) -> None:

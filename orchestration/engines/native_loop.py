@@ -67,16 +67,16 @@ class ModeSpec(ctypes.Structure):
 class RunState(ctypes.Structure):
     """``cl_run`` of native/loop_integrator.c."""
 
-    _fields_ = ([(name, ctypes.c_double) for name in ("t", "h_abs", "end", "rtol", "atol", "event_resolution",
-                                                      "t_old", "t_dense")]
-                + [("started", ctypes.c_int), ("peak_samples", ctypes.c_int), ("steps", ctypes.c_long),
-                   ("event", ctypes.c_int),
-                   ("t_trial", ctypes.c_double)]
-                + [(name, ctypes.c_int) for name in ("next_row", "n_grid", "n_rows", "capacity", "pending",
-                                                     "pending_status")]
-                + [("t_rows", ctypes.c_double)]
-                + [(name, _double_p) for name in ("s", "f", "K", "y_old", "Q", "y_stage", "trial", "dense", "grid",
-                                                  "row_times", "rows", "peak", "work")])
+    _fields_ = [("t", ctypes.c_double), ("h_abs", ctypes.c_double), ("end", ctypes.c_double),
+                ("rtol", ctypes.c_double), ("atol", ctypes.c_double), ("event_resolution", ctypes.c_double),
+                ("t_old", ctypes.c_double), ("t_dense", ctypes.c_double), ("started", ctypes.c_int),
+                ("peak_samples", ctypes.c_int), ("steps", ctypes.c_long), ("event", ctypes.c_int),
+                ("t_trial", ctypes.c_double), ("next_row", ctypes.c_int), ("n_grid", ctypes.c_int),
+                ("n_rows", ctypes.c_int), ("capacity", ctypes.c_int), ("pending", ctypes.c_int),
+                ("pending_status", ctypes.c_int), ("t_rows", ctypes.c_double),
+                ("s", _double_p), ("f", _double_p), ("K", _double_p), ("y_old", _double_p), ("Q", _double_p),
+                ("y_stage", _double_p), ("trial", _double_p), ("dense", _double_p), ("grid", _double_p),
+                ("row_times", _double_p), ("rows", _double_p), ("peak", _double_p), ("work", _double_p)]
 
 
 def _declare(lib):
