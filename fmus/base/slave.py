@@ -1,9 +1,10 @@
 """`FlexarmSlave`: the FMI entry points every slave of the project shares, on top of pythonfmu's `Fmi2Slave`.
 
 Subclasses declare their variables (`FlexarmSlave.declare`, see :mod:`.variables`) and implement
-`advance`; this class runs the FMI 2.0 state machine (:mod:`.lifecycle`), checks every value a host
-sets (:mod:`.validation`, :mod:`.access`), saves and restores the FMU state (:mod:`.fmu_state`) and
-describes itself (:mod:`.model_description`).
+`advance`; this class keeps the Real variables in one buffer (:mod:`.storage`), runs the FMI 2.0
+state machine (:mod:`.lifecycle`), checks every value a host sets (:mod:`.validation`,
+:mod:`.access`), saves and restores the FMU state (:mod:`.fmu_state`), shares its buffer, time and
+state with the FMU's loader (:mod:`.fast_path`) and describes itself (:mod:`.model_description`).
 
 Error handling across the binary boundary: pythonfmu's binary reports a Python exception as
 fmi2Fatal and releases its reference to the Python instance while doing so, after which the
@@ -17,18 +18,20 @@ points raise it.
 instance, so every variable is back at its start value.
 """
 from abc import abstractmethod
-from typing import TYPE_CHECKING, Any, Callable, Dict, List, NoReturn, Optional, Sequence, Set, Tuple, TypeVar
+from typing import Any, Callable, Dict, List, NoReturn, Optional, Sequence, Set, Tuple, TypeVar, Union
 from xml.etree.ElementTree import Element
 
 import numpy as np
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
 
-from . import fmu_state
 from .about import AUTHOR, LICENSE, PACKAGE_VERSION
 from .access import PlanCache, Reader, WritePlan, read_plan, write_plan
+from .fast_path import FastPath, NativeFunction
+from .fmu_state import StateLayout
 from .lifecycle import INITIALIZATION, INSTANTIATED, STEPPING, TERMINATED, check_experiment, check_step, require_state
 from .model_description import model_description
+from .storage import RealStorage
 from .validation import FmuInputError
 from .variables import Getter, ScalarVariableSpec, declare_scalars
 
@@ -43,16 +46,17 @@ class FlexarmSlave(Fmi2Slave):
     everything from the current values),
     `advance(t, h)` (the body of ``fmi2DoStep``) and, for state beyond the declared variables,
     `internal_state()` / `restore_internal_state(state)` (``fmi2GetFMUstate`` and
-    ``fmi2SetFMUstate``). Class attributes: `description`,
-    `default_experiment` (dict with start_time, stop_time, step_size and optionally tolerance).
+    ``fmi2SetFMUstate``); a slave with a step in C names it with `use_native`. Class attributes:
+    `description`, `default_experiment` (dict with start_time, stop_time, step_size and optionally
+    tolerance).
+
+    The Real variables live in one buffer (:mod:`.storage`): an array variable is a view of it,
+    which an assignment (``self.theta = ...``) fills in place, a scalar one is read and written as
+    a Python float. Variables are declared in the constructor only.
     """
 
     description: str = ""
     default_experiment: Optional[Dict[str, float]] = None
-
-    if TYPE_CHECKING:
-        def __getattr__(self, name: str) -> Any:
-            """The declared variables: attributes `declare` creates at run time."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -61,7 +65,14 @@ class FlexarmSlave(Fmi2Slave):
         self.default_experiment = type(self).default_experiment
         self.author, self.license, self.version = AUTHOR, LICENSE, PACKAGE_VERSION
         self._inside_fmu_binary = "logger" in kwargs
+        self._fast = FastPath()
+        if self._inside_fmu_binary:
+            self._fast.attach(self.resources, type(self).__name__)
+        self._storage = RealStorage()
         self._scalars: List[ScalarVariableSpec] = []
+        self._state_layout: Optional[StateLayout] = None
+        self._parameter_slots: Optional[Union[slice, np.ndarray]] = None
+        self._parameter_others: List[str] = []
         self._readers: PlanCache[Reader] = PlanCache(self._scalars, read_plan)
         self._writers: PlanCache[WritePlan] = PlanCache(self._scalars, write_plan)
         self._declared: Dict[str, str] = {}
@@ -85,11 +96,98 @@ class FlexarmSlave(Fmi2Slave):
         directly; `getter(index)` computes an output element on demand instead of reading the array.
         ValueError for a declaration FMI 2.0 does not allow (:func:`.variables.declare_scalars`).
         """
+        self._check_free(name)
         scalars, value = declare_scalars(name, causality, tuple(shape), kind, unit, start, min, max, description,
                                          variability, depends_on, getter, taken=self._declared)
+        if kind is float:
+            self._storage.add(name, value)
+            self.__dict__.update(self._storage.views)     # the views of the grown buffer
+        else:
+            setattr(self, name, value)
         self._declared[name] = causality
         self._scalars.extend(scalars)
-        setattr(self, name, value)
+        self._state_layout = self._parameter_slots = None
+
+    def declare_internal(self, name: str, shape: Tuple[int, ...] = ()) -> None:
+        """Create attribute ``self.<name>``: a float64 array of `shape` (a float for ()) of the slave's
+        own state, zero at first, kept in the buffer of the Real variables: saved and restored with
+        the FMU state without `internal_state`, at a fixed address from initialization on (native
+        code may hold it), not an FMI variable."""
+        self._check_free(name)
+        if name in self._declared or name in self._storage.layout:
+            raise ValueError(f"{name!r} is already declared")
+        self._storage.add(name, np.zeros(shape))
+        self.__dict__.update(self._storage.views)
+        self._state_layout = None
+
+    def _check_free(self, name: str) -> None:
+        """ValueError if `name` is an attribute of the class or the base classes' own instance attributes."""
+        if hasattr(type(self), name) or (name in self.__dict__ and name not in self._storage.layout
+                                         and name not in self._declared):
+            raise ValueError(f"{name!r} cannot be declared: it is an attribute of {type(self).__name__}")
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        """A declared Real variable is written into the buffer; other attributes as usual."""
+        storage = self.__dict__.get("_storage")
+        if storage is not None:
+            if name in storage.views:
+                storage.assign(name, value)
+                return
+            slot = storage.slots.get(name)
+            if slot is not None:
+                storage.write(slot, value)
+                return
+        object.__setattr__(self, name, value)
+
+    def __getattr__(self, name: str) -> Any:
+        """A declared scalar Real variable, read from the buffer (called for names not found otherwise)."""
+        storage: Optional[RealStorage] = self.__dict__.get("_storage")
+        slot = None if storage is None else storage.slots.get(name)
+        if storage is None or slot is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        return storage.read(slot)
+
+    @property
+    def time(self) -> float:
+        """The slave's current time, kept in the block it shares with the loader."""
+        return self._fast.block.time
+
+    @time.setter
+    def time(self, value: float) -> None:
+        self._fast.block.time = value
+
+    @property
+    def state(self) -> str:
+        """The FMI state (:mod:`.lifecycle`); entering Step Mode lets the loader serve calls."""
+        return self._fmi_state
+
+    @state.setter
+    def state(self, value: str) -> None:
+        self._fmi_state = value
+        if value == STEPPING:
+            self._fast.publish(self._scalars, self._storage)
+        self._fast.set_stepping(value == STEPPING)
+
+    def parameter_key(self) -> bytes:
+        """Bytes that differ whenever the value of a parameter differs: what objects built from the
+        parameters (a model, an integrator) can be kept by."""
+        if self._parameter_slots is None:
+            slots = [self._storage.layout[spec.base][0] + (spec.flat or 0) for spec in self._scalars
+                     if spec.causality == "parameter" and spec.kind is float]
+            contiguous = slots == list(range(slots[0], slots[0] + len(slots))) if slots else True
+            self._parameter_slots = slice(slots[0], slots[-1] + 1) if slots and contiguous else np.array(slots, int)
+            self._parameter_others = [name for name, causality in self._declared.items()
+                                      if causality == "parameter" and name not in self._storage.layout]
+        others = [np.asarray(getattr(self, name), dtype=np.int64).tobytes() for name in self._parameter_others]
+        return b"".join([self._storage.values[self._parameter_slots].tobytes(), *others])
+
+    def use_native(self, step: Optional[NativeFunction], refresh: Optional[NativeFunction] = None,
+                   computed: Sequence[str] = ()) -> None:
+        """Let the loader take steps with the C function `step` and compute the getter outputs
+        `computed` with `refresh` (see :mod:`.fast_path`; None: Python does). `step` must do
+        exactly what `advance` does when it returns 0 and change nothing otherwise; the caller
+        keeps both contexts alive until it names others."""
+        self._fast.use_native(step, refresh, computed)
 
     # ------------------------------------------------------------------ subclass hooks
     def on_initialize(self) -> None:
@@ -99,14 +197,14 @@ class FlexarmSlave(Fmi2Slave):
     def advance(self, t: float, h: float) -> bool:
         """Advance from t to t + h; return False to report fmi2Discard, raise FmuInputError for caller errors."""
 
-    def internal_state(self) -> Dict[str, Any]:
+    def internal_state(self) -> Dict[str, np.ndarray]:
         """The slave's state beyond its declared variables, the time and the FMI state (e.g. an
-        integrator's state vector and carried step size), as a dict of numbers, strings, None, numpy
-        arrays and lists or dicts of these. Override together with `restore_internal_state`."""
+        integrator's state vector and carried step size), as named numpy arrays of numbers (copied
+        into the snapshot at once). Override together with `restore_internal_state`."""
         return {}
 
-    def restore_internal_state(self, state: Dict[str, Any]) -> None:
-        """Restore what `internal_state` returned (arrays come back as numpy arrays). Called after the
+    def restore_internal_state(self, state: Dict[str, np.ndarray]) -> None:
+        """Restore what `internal_state` returned (arrays of the same dtype and shape). Called after the
         declared variables, the time and the FMI state are restored, so objects derived from the
         parameters can be rebuilt from the restored values; `state` may come from a fresh instance
         that was never initialized."""
@@ -197,29 +295,30 @@ class FlexarmSlave(Fmi2Slave):
         return self._contained(call, lambda: None)
 
     # ------------------------------------------------------------------ FMU state (see fmu_state)
+    def _layout(self) -> StateLayout:
+        if self._state_layout is None:
+            self._state_layout = StateLayout(type(self).__name__, self._storage.layout, self._scalars)
+        return self._state_layout
+
     def _get_fmu_state(self) -> bytes:
         """fmi2GetFMUstate: a complete snapshot, already in its serialized form."""
-        return fmu_state.encode(type(self).__name__, dict(
-            state=self.state, time=self.time, start_time=self.start_time, stop_time=self.stop_time,
-            warned=sorted(self._warned), variables={name: getattr(self, name) for name in self._declared},
-            internal=self.internal_state()))
+        layout = self._layout()
+        return layout.encode(self.state, self.time, self.start_time, self.stop_time, self._storage.values,
+                             [getattr(self, name) for name, *_ in layout.others], self._warned,
+                             self.internal_state())
 
     def _set_fmu_state(self, state: bytes) -> None:
         """fmi2SetFMUstate: restore a snapshot of `_get_fmu_state` (of this or another instance of the
         same model); a foreign or corrupt state is refused with fmi2Error and changes nothing."""
         def call() -> None:
-            snapshot = fmu_state.decode(type(self).__name__, state, self._declared)
-            kinds = {spec.base: spec.kind for spec in self._scalars}
-            values = {name: fmu_state.restored_value(name, value, getattr(self, name), kinds[name])
-                      for name, value in snapshot["variables"].items()}
-            for name, value in values.items():
+            snapshot = self._layout().decode(state)
+            self._storage.values[:] = snapshot.reals
+            for name, value in snapshot.others.items():
                 setattr(self, name, value)
-            self.state, self.time = snapshot["state"], float(snapshot["time"])
-            self.start_time = float(snapshot["start_time"])
-            self.stop_time = None if snapshot["stop_time"] is None else float(snapshot["stop_time"])
-            self._warned = set(snapshot["warned"])
-            self._initial_values_current = False
-            self.restore_internal_state(snapshot["internal"])
+            self.state, self.time = snapshot.state, snapshot.time
+            self.__dict__.update(start_time=snapshot.start_time, stop_time=snapshot.stop_time,
+                                 _warned=snapshot.warned, _initial_values_current=False)
+            self.restore_internal_state(snapshot.internal)
         return self._contained(call, lambda: None)
 
     @staticmethod

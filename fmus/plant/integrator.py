@@ -26,7 +26,7 @@ The step loop runs as C (``native/integrator.c``, loaded by ``native_library``) 
 available; ``advance`` below is its plain-Python twin, written with the same scalar loops.
 """
 import math
-from typing import Callable, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
@@ -193,10 +193,13 @@ class Ros34pw2Integrator:
     """Adaptive ROS34PW2 integration of ``model`` (an ``ArmModel``) with the torque held over each call."""
 
     def __init__(self, model: ArmModel, rtol: float = 1e-4, atol: float = 1e-7, h_initial: float = 1e-4,
-                 h_min: float = 1e-12) -> None:
+                 h_min: float = 1e-12, control: Optional[np.ndarray] = None) -> None:
+        """`control`: a float64 array of 4 to keep the control vector in (the FMU keeps it in its
+        buffer), else a new one; it is set to [h_initial, h_min, 0, 0]."""
         self.model = model
         self.rtol, self.atol = rtol, atol
-        self.control = np.array([h_initial, h_min, 0.0, 0.0])  # carried between calls (FMU state)
+        self.control = np.zeros(4) if control is None else control  # carried between calls (FMU state)
+        self.control[:] = (h_initial, h_min, 0.0, 0.0)
         self._k = np.ascontiguousarray(np.diag(model.K))
         self._dmp = np.ascontiguousarray(np.diag(model.D))
         self._p = native_library.as_c_array(model.terms_parameters)

@@ -83,9 +83,15 @@ class FlexibleArm(FlexarmSlave):
         declare("deflection_ratio", "output", shape=(2,), unit="1", description="|d| / l of link {i}")
         declare("energy", "output", unit="J", getter=self._energy_at,
                 description="Kinetic plus elastic energy of the arm")
+        # the state [q, qdot] (its first 2 n_q entries) and the integrator's control vector, kept in
+        # the buffer: the FMU state saves them with the variables, the C step works on them in place
+        self.declare_internal("x_all", (2 * (2 + 2 * MAX_MODES),))
+        self.declare_internal("control", (4,))
+        self.declare_internal("initialized", (1,))  # 1 once on_initialize made the model and the state
         self.model: Optional[ArmModel] = None
         self.integrator: Optional[Ros34pw2Integrator] = None
-        self.x: Optional[np.ndarray] = None
+        self._built_for: Optional[bytes] = None   # parameter_key() of the model and integrator
+        self.x: Optional[np.ndarray] = None       # view of the state in x_all
         self._energy: Optional[float] = None      # of the state x, computed when first read
 
     def _parameters(self) -> ArmParameters:
@@ -102,7 +108,9 @@ class FlexibleArm(FlexarmSlave):
                 self.model = ArmModel(parameters)
             except ValueError as error:
                 self.reject(f"invalid plant parameters: {error}")
-        self.integrator = Ros34pw2Integrator(self.model, rtol=self.rtol, atol=self.atol)
+        self.integrator = Ros34pw2Integrator(self.model, rtol=self.rtol, atol=self.atol, control=self.control)
+        self._built_for = self.parameter_key()
+        self.x = self.x_all[:2 * self.model.n_q]
         return self.model, self.integrator
 
     def _running(self) -> Tuple[ArmModel, Ros34pw2Integrator, np.ndarray]:
@@ -113,11 +121,13 @@ class FlexibleArm(FlexarmSlave):
 
     def on_initialize(self) -> None:
         model, _ = self._make_model()
-        self.x = model.initial_state(self.theta0, self.theta_dot0, self.delta0, self.delta_dot0)
+        x = self._running()[2]
+        x[:] = model.initial_state(self.theta0, self.theta_dot0, self.delta0, self.delta_dot0)
+        self.initialized[0] = 1.0
         self.f = np.zeros((2, MAX_MODES))
         for i, freq in enumerate(model.frequencies_hz):
             self.f[i, :len(freq)] = freq
-        self._publish(model.outputs(self.x, self.alpha))
+        self._publish(model.outputs(x, self.alpha))
 
     def advance(self, t: float, h: float) -> bool:
         model, integrator, x = self._running()
@@ -133,7 +143,7 @@ class FlexibleArm(FlexarmSlave):
             return False
         out = model.outputs(x, self.alpha)
         ratio = out.deflection_ratio
-        self.x = x
+        self._running()[2][:] = x
         self._publish(out)
         if np.any(ratio > self.deflection_ratio_limit):
             i = int(np.argmax(ratio))
@@ -156,17 +166,15 @@ class FlexibleArm(FlexarmSlave):
         self.tip_x, self.tip_y = out.tip_x, out.tip_y
         self.deflection_ratio = out.deflection_ratio
 
-    # ---- FMU state: the state vector and the integrator's control vector (carried step size, counters) --
-    def internal_state(self) -> Dict[str, Any]:
-        if self.integrator is None:
-            return {}
-        return dict(x=self.x, control=self.integrator.control)
-
-    def restore_internal_state(self, state: Dict[str, Any]) -> None:
-        if not state:
-            self.integrator = self.x = self._energy = None
-            return
-        _, integrator = self._make_model()
-        self.x = np.array(state["x"], dtype=float)
+    # ---- FMU state: x_all and control are in the buffer; the model follows the restored parameters --
+    def restore_internal_state(self, state: Dict[str, np.ndarray]) -> None:
+        """The model and integrator are kept when the restored parameters are those they were built
+        for (a master rolling back to its own earlier state), else built for the restored ones."""
         self._energy = None
-        integrator.control[:] = state["control"]    # in place: the C library holds its address
+        if not self.initialized[0]:
+            self.integrator = self.x = self._built_for = None
+            return
+        if self.integrator is None or self._built_for != self.parameter_key():
+            control = self.control.copy()
+            self._make_model()
+            self.control[:] = control   # the restored control vector, in the integrator's (the buffer)

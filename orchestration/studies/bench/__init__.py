@@ -13,6 +13,8 @@ One run measures, each timing the median of `Settings.repeats` repeats (fresh FM
   through fmpy's bound functions on preallocated buffers, with the values routed), on the
   stand-in FMUs (`packaging.stand_ins`, almost free to step, so the master's own cost shows)
   and on the project's; also fmpy's high-level ``setReal`` / ``doStep`` / ``getReal`` loop;
+* FMU state: microseconds of the plant FMU's fmi2GetFMUstate + fmi2SetFMUstate round trip
+  (``state_roundtrip_us``), what a master that rolls the plant back pays per step;
 * right-hand sides, in microseconds per call: ``ArmModel.derivative``, ``ArmModel.mass_and_bias``
   (the generated closed-form M(q) and C(q, qdot) qdot), each controller law's torque and weight
   derivative (``torque_and_derivative``);

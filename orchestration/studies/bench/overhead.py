@@ -1,5 +1,6 @@
 """The master's cost per communication step against the bare fmpy calls it must make, and against
-fmpy's high-level ``setReal`` / ``doStep`` / ``getReal`` loop (`master_overhead`)."""
+fmpy's high-level ``setReal`` / ``doStep`` / ``getReal`` loop (`master_overhead`); the plant FMU's
+state round trip, what a master that rolls back pays per step (`state_roundtrip_us`)."""
 from __future__ import annotations
 
 import ctypes
@@ -14,8 +15,8 @@ from fmpy.fmi2 import fmi2True
 from flexarm.orchestration.cosim import master
 from flexarm.orchestration.cosim.fmu_unit import FmuUnit
 from flexarm.orchestration.cosim.system import plan_system
-from flexarm.orchestration.engines.scenarios import Scenario
-from flexarm.orchestration.studies.bench.timing import median_of, time_run
+from flexarm.orchestration.engines.scenarios import PLANT, Scenario
+from flexarm.orchestration.studies.bench.timing import median_of, per_call_us, time_run
 
 
 def on_instances(scenario: Scenario, fmus, measure: Callable[[List[master.Port]], float]) -> float:
@@ -85,3 +86,20 @@ def master_overhead(scenario: Scenario, fmus, n_steps: int, repeats: int, work_d
     ours = run["us_per_step"]
     return {"steps": n_steps, "status": run["status"], "master_us_per_step": ours, "bare_fmpy_us_per_step": bare,
             "fmpy_api_us_per_step": api, "master_over_bare": ours / bare, "fmpy_api_over_bare": api / bare}
+
+
+def state_roundtrip_us(scenario: Scenario, fmus, seconds: float, repeats: int, steps: int = 100) -> float:
+    """Microseconds of fmi2GetFMUstate + fmi2SetFMUstate (+ fmi2FreeFMUstate of the copy) of the plant
+    FMU of `scenario`, after initialization and `steps` communication steps."""
+    def measure(ports: Sequence[master.Port]) -> float:
+        for k in range(steps):
+            for port in ports:
+                port.do_step(port.component, k * scenario.step, scenario.step, fmi2True)
+        plant = next(port.unit.fmu for port in ports if port.unit.name == PLANT)
+
+        def roundtrip() -> None:
+            state = plant.getFMUstate()
+            plant.setFMUstate(state)
+            plant.freeFMUstate(state)
+        return per_call_us(roundtrip, seconds, repeats)
+    return on_instances(scenario, fmus, measure)

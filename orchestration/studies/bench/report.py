@@ -27,7 +27,8 @@ def format_report(report: Dict[str, object]) -> str:
                          f"{r['t_end']:>8g} {_g(r['setup_s']):>8} {_g(r['us_per_step']):>9} "
                          f"{_g(r['s_per_sim_s']):>8}")
     lines += ["", f"mono s/sim s {_g(report['mono_s_per_sim_s'])}, cosim s/sim s {_g(report['cosim_s_per_sim_s'])}, "
-                  f"cosim/mono {_g(report['cosim_over_mono'])}", "",
+                  f"cosim/mono {_g(report['cosim_over_mono'])}",
+              f"plant FMU state, fmi2GetFMUstate + fmi2SetFMUstate: {_g(report['state_roundtrip_us'])} us", "",
               f"{'master overhead per step':<26} {'steps':>6} {'master us':>10} {'bare fmpy us':>13} "
               f"{'fmpy API us':>12} {'master/bare':>12}"]
     for name, o in report["overhead"].items():

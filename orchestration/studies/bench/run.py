@@ -17,7 +17,7 @@ from flexarm.orchestration.engines.runner import find_fmus
 from flexarm.orchestration.engines.scenarios import make_scenario
 from flexarm.orchestration.errors import ConfigurationError
 from flexarm.orchestration.packaging.stand_ins import build_stand_ins, stand_in_dir
-from flexarm.orchestration.studies.bench.overhead import master_overhead
+from flexarm.orchestration.studies.bench.overhead import master_overhead, state_roundtrip_us
 from flexarm.orchestration.studies.bench.profiling import profile_step
 from flexarm.orchestration.studies.bench.timing import machine, median_of, per_call_us, time_run
 from flexarm.orchestration.studies.long_runs import long_runs
@@ -141,6 +141,8 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
                                                settings.repeats, work_dir)}
         say("right-hand sides")
         rhs = rhs_costs(settings.rhs_seconds, settings.repeats)
+        say("FMU state")
+        roundtrip = state_roundtrip_us(REFERENCE, fmus, settings.rhs_seconds, settings.repeats)
         say("profile")
         profile = profile_step(replace(REFERENCE, stop_time=settings.profile_time), fmus, work_dir)
         reproduce_s = time_reproduce(fmu_dir, work_dir, missing) if reproduce else None
@@ -152,6 +154,7 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
         "mono_s_per_sim_s": mono,
         "cosim_s_per_sim_s": cosim,
         "cosim_over_mono": cosim / mono if mono and cosim else None,
+        "state_roundtrip_us": roundtrip,
         "overhead_over_bare_fmpy": {name: o["master_over_bare"] for name, o in overhead.items()},
         "rhs_us": rhs,
         "runs": runs,

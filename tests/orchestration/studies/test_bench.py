@@ -38,8 +38,10 @@ def quick_bench(fmu_dir, tmp_path_factory):
 
 def test_report_has_every_figure(quick_bench):
     report, _ = quick_bench
-    for key in ("mono_s_per_sim_s", "cosim_s_per_sim_s", "cosim_over_mono", "overhead_over_bare_fmpy", "rhs_us"):
+    for key in ("mono_s_per_sim_s", "cosim_s_per_sim_s", "cosim_over_mono", "overhead_over_bare_fmpy", "rhs_us",
+                "state_roundtrip_us"):
         assert key in report, key
+    assert _positive(report["state_roundtrip_us"])
     assert "reproduce_s" not in report          # only with --reproduce
     assert _positive(report["cosim_s_per_sim_s"])
     if report["mono_s_per_sim_s"] is None:      # a missing engine is reported, not faked

@@ -1,0 +1,140 @@
+"""The fast path: the FMU's loader serves fmi2GetReal, fmi2SetReal and fmi2DoStep without Python.
+
+Every slave owns a `SharedBlock` (the C struct ``flexarm_shared`` of ``fmus/loader/flexarm_loader.c``,
+whose header comment is the contract) and, inside an FMU, hands its address to the FMU's loader
+while pythonfmu's binary constructs it (`FastPath.attach`). The block holds the slave's time, whether
+it is in Step Mode, and, from its first entry into Step Mode on, one row per value reference: the
+address of the Real value in the slave's buffer (:mod:`.storage`), its role (read, input, computed
+by a native function, or not served) and the bounds a set value must lie in. A slave with a step in
+C also names it there (`FastPath.use_native`): a function ``int step(void *context, double h)``
+that takes a whole communication step when it returns 0 and changes nothing otherwise, and
+``int refresh(void *context)``, which brings the computed outputs up to date.
+
+While the slave is in Step Mode the loader then answers, without calling Python, an fmi2SetReal of
+inputs whose values are all finite and inside their bounds, an fmi2GetReal of served variables and
+an fmi2DoStep with a legal step whose native step returns 0. Any other call, and any call with a
+value Python would refuse, goes to Python as before, which checks, logs and answers it: the rules
+(and the messages) of every call stay Python's, and what the loader writes is what Python reads,
+since it writes into the slave's own buffer. ``FLEXARM_NO_FAST_PATH=1`` (read when a slave is
+constructed) keeps every call on the Python path.
+"""
+import ctypes
+import math
+import os
+from pathlib import Path
+from typing import Collection, Optional, Sequence, Tuple
+
+from .lifecycle import TIME_ATOL, TIME_RTOL
+from .storage import RealStorage
+from .variables import ScalarVariableSpec
+
+#: Version of the block's layout; the loader refuses a block of another version or size.
+SHARED_VERSION = 1
+#: Roles of a value reference: not served by the loader, read from the buffer, an input (read and
+#: set), an output the native refresh function computes before it is read.
+ROLE_NONE, ROLE_READ, ROLE_INPUT, ROLE_COMPUTED = 0, 1, 2, 3
+#: A native function of the fast path: (address of the function, address of its context).
+NativeFunction = Tuple[int, int]
+ATTACH_FUNCTION = "flexarm_loader_attach"
+
+
+class SharedBlock(ctypes.Structure):
+    """``flexarm_shared`` of the loader (same fields, same order)."""
+
+    _fields_ = [
+        ("version", ctypes.c_uint32),
+        ("stepping", ctypes.c_int32),
+        ("time", ctypes.c_double),
+        ("time_rtol", ctypes.c_double),
+        ("time_atol", ctypes.c_double),
+        ("n_vr", ctypes.c_size_t),
+        ("real", ctypes.POINTER(ctypes.c_void_p)),
+        ("role", ctypes.POINTER(ctypes.c_uint8)),
+        ("low", ctypes.POINTER(ctypes.c_double)),
+        ("high", ctypes.POINTER(ctypes.c_double)),
+        ("step", ctypes.c_void_p),
+        ("step_context", ctypes.c_void_p),
+        ("refresh", ctypes.c_void_p),
+        ("refresh_context", ctypes.c_void_p),
+    ]
+
+
+def loader_path(resources: str, model: str) -> Path:
+    """The FMU's binary (our loader) next to its resources folder, as FMI 2.0 lays an FMU out."""
+    return Path(resources).parent / "binaries" / "linux64" / f"{model}.so"
+
+
+class FastPath:
+    """A slave's shared block and the tables it points to."""
+
+    def __init__(self) -> None:
+        self.block = SharedBlock(version=SHARED_VERSION, time_rtol=TIME_RTOL, time_atol=TIME_ATOL)
+        self.attached = False
+        self.published = False
+        self._computed: Collection[str] = ()
+        self._tables: Tuple[ctypes.Array, ...] = ()
+        self._scalars: Sequence[ScalarVariableSpec] = ()
+
+    def attach(self, resources: Optional[str], model: str) -> bool:
+        """Hand the block to the FMU's loader, if this slave is being constructed by it; whether it was.
+
+        The loader is found only if it is already loaded (it is, when it constructs the slave);
+        pythonfmu's own binary, without the attach function, leaves the slave on the Python path.
+        """
+        if os.environ.get("FLEXARM_NO_FAST_PATH") or not resources or not hasattr(os, "RTLD_NOLOAD"):
+            return False
+        try:
+            library = ctypes.CDLL(str(loader_path(resources, model)), mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+            attach = getattr(library, ATTACH_FUNCTION)
+        except (OSError, AttributeError):
+            return False
+        attach.restype, attach.argtypes = ctypes.c_int, [ctypes.c_void_p, ctypes.c_size_t]
+        self.attached = attach(ctypes.addressof(self.block), ctypes.sizeof(self.block)) == 1
+        return self.attached
+
+    def publish(self, scalars: Sequence[ScalarVariableSpec], storage: RealStorage) -> None:
+        """Fill the tables of every value reference (once; the buffer stops moving)."""
+        if self.published:
+            return
+        storage.freeze()
+        n = len(scalars)
+        real, role = (ctypes.c_void_p * n)(), (ctypes.c_uint8 * n)()
+        low, high = (ctypes.c_double * n)(), (ctypes.c_double * n)()
+        for vr, spec in enumerate(scalars):
+            if spec.kind is not float:
+                continue
+            real[vr] = storage.address(spec.base, spec.flat or 0)
+            role[vr] = ROLE_INPUT if spec.causality == "input" else ROLE_NONE if spec.getter is not None else ROLE_READ
+            low[vr] = -math.inf if spec.minimum is None else float(spec.minimum)
+            high[vr] = math.inf if spec.maximum is None else float(spec.maximum)
+        self._tables, self._scalars = (real, role, low, high), tuple(scalars)
+        block = self.block
+        block.real = ctypes.cast(real, ctypes.POINTER(ctypes.c_void_p))
+        block.role = ctypes.cast(role, ctypes.POINTER(ctypes.c_uint8))
+        block.low = ctypes.cast(low, ctypes.POINTER(ctypes.c_double))
+        block.high = ctypes.cast(high, ctypes.POINTER(ctypes.c_double))
+        block.n_vr = n
+        self.published = True
+        self._mark_computed()
+
+    def use_native(self, step: Optional[NativeFunction], refresh: Optional[NativeFunction] = None,
+                   computed: Collection[str] = ()) -> None:
+        """Name the slave's native step and refresh functions (None: none), and the getter outputs
+        (base names) `refresh` computes. The caller keeps the contexts alive while they are named."""
+        block = self.block
+        block.step, block.step_context = step if step is not None else (None, None)
+        block.refresh, block.refresh_context = refresh if refresh is not None else (None, None)
+        self._computed = tuple(computed) if refresh is not None else ()
+        self._mark_computed()
+
+    def _mark_computed(self) -> None:
+        if not self.published:
+            return
+        role = self._tables[1]
+        for vr, spec in enumerate(self._scalars):
+            if spec.kind is float and spec.getter is not None:
+                role[vr] = ROLE_COMPUTED if spec.base in self._computed else ROLE_NONE
+
+    def set_stepping(self, stepping: bool) -> None:
+        """Whether the loader may serve calls: in Step Mode, once the tables exist."""
+        self.block.stepping = int(stepping and self.published)
