@@ -15,8 +15,8 @@ U = G(U) (`interface_solver`), an implicit (backward Euler) coupling:
    (set the inputs, fmi2DoStep, get the outputs) with the torn inputs set to U, except the
    trailing followers (the controller), whose inputs are set without a step: until U is settled
    they answer with their state from the step's start, their outputs corrected by their drift
-   over a step (the change of their outputs at fixed inputs that stepping made, measured in the
-   last step where they stepped for the first time at a point they had answered at);
+   over a step (the change of their outputs at fixed inputs that stepping them made, measured when
+   they step: against their answer at the same inputs, or against the model's fixed point);
 3. the master's model of the step around the last sweep (the base): the holders' outputs read by
    others are affine in U, Y(U) = Y_b + S (U - U_b), with the step sensitivities S by forward
    differences over the step (the sensed instances set back with fmi2SetFMUstate and stepped with
@@ -274,7 +274,9 @@ class _ImplicitRun:
                 self.stale = False
                 self.sweeps += 1
                 sweeps += 1
-                self._step_trailing(U, t)
+                # U is the model's fixed point: where the trailing followers had not stepped, their
+                # outputs there were U less the drift (within the solve's goal)
+                self._step_trailing(U, t, before=None if self.trailed else U - self.drift)
             self._settle(U, found, t)
         finally:
             for i, state in self.states.items():
