@@ -65,7 +65,9 @@ it), every metric of ``flexarm run`` (`runner.run_scenario`; a metric per link `
 says why: a rejected value, a missing FMU, an FMU file that changed) and ``lost`` when the
 workers running it died: Dask runs a task whose worker died again on another worker, up to
 ``distributed.scheduler.allowed-failures`` times (3 by default), then gives it up (the message is
-Dask's KilledWorker). Each row is written whole by one write, so a sweep killed or interrupted
+Dask's KilledWorker); a local cluster left without any worker (a nanny may fail to restart a worker
+killed while starting) gives up the runs not yet done after `cluster.NO_WORKERS_TIMEOUT` (Dask's
+NoWorkerError) instead of waiting forever. Each row is written whole by one write, so a sweep killed or interrupted
 keeps whole rows; a row that cannot be written (no space left on the device) ends the sweep with
 an error naming ``runs.csv``, the rows before it kept. The spec is copied to ``DIR/sweep.toml``.
 While it runs, a sweep holds ``DIR/.flexarm.lock`` (`output_lock`): another sweep or a

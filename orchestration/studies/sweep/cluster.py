@@ -36,6 +36,11 @@ from flexarm.orchestration.studies.sweep.table import (
 )
 from flexarm.orchestration.studies.sweep.worker import RunTask, execute_run, fmu_manifest, manifest_digest
 
+#: How long the scheduler of a local cluster waits for a worker when it has none left before it gives
+#: up the runs not yet done (rows ``lost``): a worker killed while its nanny still waits for it to start
+#: is not restarted. Longer than a worker process takes to start on a loaded machine.
+NO_WORKERS_TIMEOUT = "2 minutes"
+
 
 def _failed(status: str) -> bool:
     """A run without a result: neither completed nor diverged (divergence is a result)."""
@@ -51,6 +56,7 @@ def machine_workers() -> int:
 def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None) -> Iterator[Any]:
     """A dask.distributed Client: of the scheduler at `scheduler`, or of a LocalCluster of
     `workers` processes (default `machine_workers`) with one thread each, closed on exit."""
+    import dask
     from dask.distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -70,9 +76,10 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None) 
     workers = machine_workers() if workers is None else workers
     if workers < 1:
         raise ConfigurationError(f"--workers must be at least 1, not {workers}")
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                      silence_logs=logging.ERROR, preload=[execute_run.__module__]) as cluster, \
-            Client(cluster) as client:
+    with dask.config.set({"distributed.scheduler.no-workers-timeout": NO_WORKERS_TIMEOUT}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR, preload=[execute_run.__module__])
+    with cluster, Client(cluster) as client:
         yield client
 
 

@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -35,6 +36,9 @@ stop_time = 0.02
 [grid]
 "plant.damping" = {list(DAMPING)}
 """
+#: The first runs of SPEC: the sweep of the tests where a worker dies once (each death costs a worker start).
+FEW_RUNS = DAMPING[:3]
+FEW = SPEC.replace(str(list(DAMPING)), str(list(FEW_RUNS)))
 #: How long a subprocess of these tests may take before it counts as hung.
 TIMEOUT_S = 180
 
@@ -67,10 +71,11 @@ def whole_rows(out_dir: Path):
     return contents.rows
 
 
-def assert_as_never_interrupted(out_dir: Path, reference):
-    """out_dir holds the runs of the sweep without faults, with the same results (but the wall time)."""
+def assert_as_never_interrupted(out_dir: Path, reference, text: str = SPEC):
+    """out_dir holds the runs of the spec `text` (SPEC or FEW) as swept without faults, with the same
+    results (but the wall time)."""
     rows = {row["run_id"]: row for row in whole_rows(out_dir)}
-    assert rows.keys() == reference.keys()
+    assert rows.keys() == {run.run_id for run in sweep.expand(sweep.parse_spec(text))}
     for key, row in rows.items():
         assert {k: v for k, v in row.items() if k != "wall_time_s"} == \
             {k: v for k, v in reference[key].items() if k != "wall_time_s"}
@@ -103,6 +108,11 @@ def fabricated_sweep(out_dir: Path, text: str = SPEC):
 
 # -- 1. a worker killed in a run ---------------------------------------------------------------------------
 
+#: Seconds a worker has run before it is killed: a worker killed while its nanny still waits for its start
+#: message is not restarted (the nanny gives up), which would leave the cluster without workers.
+STARTED_S = 3.0
+
+
 class KillWorkerInRun(WorkerPlugin):
     """Kills (SIGKILL) the worker process that starts the co-simulation of run `run_id`, inside its task:
     every time, or only the first time when `marker` names a file (created by that first kill)."""
@@ -124,9 +134,11 @@ class KillWorkerInRun(WorkerPlugin):
     def setup(self, worker):
         from flexarm.orchestration.studies.sweep import worker as sweep_worker
         self._module, self._real = sweep_worker, sweep_worker.run_scenario
+        started = time.monotonic()
 
         def run_scenario(scenario, out_dir, fmus):
             if run_id(scenario) == self.run_id and self._kills_now():
+                time.sleep(max(0.0, STARTED_S - (time.monotonic() - started)))
                 os.kill(os.getpid(), signal.SIGKILL)
             return self._real(scenario, out_dir, fmus=fmus)
 
@@ -159,7 +171,7 @@ def plugin_on(client, plugin):
 @pytest.mark.dask
 def test_a_worker_killed_in_a_run_is_replaced_and_the_run_rerun_on_the_local_cluster(stand_ins, reference, tmp_path,
                                                                                      monkeypatch):
-    spec = sweep.parse_spec(SPEC)
+    spec = sweep.parse_spec(FEW)
     victim = sweep.expand(spec)[0].run_id
     marker = tmp_path / "killed"
     real_client = cluster.dask_client
@@ -173,26 +185,28 @@ def test_a_worker_killed_in_a_run_is_replaced_and_the_run_rerun_on_the_local_clu
     monkeypatch.setattr(cluster, "dask_client", killing_client)
     report = sweep.run_sweep(spec, tmp_path / "sweep", fmus=find_fmus(stand_ins), workers=2)
     assert marker.exists(), "no worker was killed"
-    assert (report.total, report.executed, report.failed) == (len(DAMPING), len(DAMPING), 0)
-    assert_as_never_interrupted(tmp_path / "sweep", reference)
+    assert (report.total, report.executed, report.failed) == (len(FEW_RUNS), len(FEW_RUNS), 0)
+    assert_as_never_interrupted(tmp_path / "sweep", reference, FEW)
 
 
 @pytest.mark.dask
 def test_a_worker_killed_in_a_run_on_an_existing_scheduler(fragile_cluster, stand_ins, reference, tmp_path, capsys):
-    victim = sweep.expand(sweep.parse_spec(SPEC))[-1].run_id
+    victim = sweep.expand(sweep.parse_spec(FEW))[-1].run_id
     marker = tmp_path / "killed"
-    argv = sweep_argv(write_spec(tmp_path), tmp_path / "sweep", stand_ins, "--scheduler",
+    argv = sweep_argv(write_spec(tmp_path, FEW), tmp_path / "sweep", stand_ins, "--scheduler",
                       fragile_cluster.scheduler.address)
     with plugin_on(fragile_cluster, KillWorkerInRun(victim, marker)):
         assert cli.main(argv) == exit_codes.EXIT_OK
     assert marker.exists(), "no worker was killed"
-    assert f"{len(DAMPING)} runs: 0 already done, {len(DAMPING)} run now (0 failed)" in capsys.readouterr().out
-    assert_as_never_interrupted(tmp_path / "sweep", reference)
+    assert f"{len(FEW_RUNS)} runs: 0 already done, {len(FEW_RUNS)} run now (0 failed)" in capsys.readouterr().out
+    assert_as_never_interrupted(tmp_path / "sweep", reference, FEW)
 
 
 @pytest.mark.dask
 def test_a_run_whose_every_worker_dies_is_lost_with_the_reason_and_resume_reruns_it(fragile_cluster, stand_ins,
                                                                                      reference, tmp_path, capsys):
+    """All of SPEC, so that its runs are queued on the scheduler (a group larger than twice the threads)
+    and a worker holds only the run it runs: a worker's death counts against the victim only."""
     victim = sweep.expand(sweep.parse_spec(SPEC))[2].run_id
     argv = sweep_argv(write_spec(tmp_path), tmp_path / "sweep", stand_ins, "--scheduler",
                       fragile_cluster.scheduler.address)
@@ -209,6 +223,23 @@ def test_a_run_whose_every_worker_dies_is_lost_with_the_reason_and_resume_reruns
     assert cli.main([*argv, "--resume"]) == exit_codes.EXIT_OK
     assert f"{len(DAMPING)} runs: {len(DAMPING) - 1} already done, 1 run now (0 failed)" in capsys.readouterr().out
     assert_as_never_interrupted(tmp_path / "sweep", reference)
+
+
+@pytest.mark.dask
+def test_runs_left_without_workers_are_lost_rows_with_the_reason(stand_ins, tmp_path, monkeypatch):
+    """The local cluster's last worker gone for good (as when its nanny cannot restart it): after the
+    scheduler's no-workers timeout, shortened here, the runs not done are rows lost with Dask's reason,
+    and the sweep ends."""
+    monkeypatch.setattr(cluster, "NO_WORKERS_TIMEOUT", "2s")
+    with sweep.dask_client(workers=1) as client:
+        client.retire_workers(list(client.scheduler_info()["workers"]))
+        assert client.scheduler_info()["workers"] == {}
+        report = sweep.run_sweep(sweep.parse_spec(SPEC), tmp_path, fmus=find_fmus(stand_ins), client=client)
+    rows = whole_rows(tmp_path)
+    assert len(rows) == report.executed == report.failed == len(DAMPING)
+    assert {row["status"] for row in rows} == {sweep.LOST}
+    assert all(row["message"].startswith("NoWorkerError: Attempted to run task ") and
+               "waiting without any running workers" in row["message"] for row in rows)
 
 
 # -- 2. and 3. the client killed, interrupted, or killed in the middle of a row ---------------------------------
@@ -377,7 +408,8 @@ def test_a_sweep_on_a_filesystem_that_fills_up(client, stand_ins, small_filesyst
     the sweep stops at the row that does not fit, the rows before stay whole, --resume ends it; then
     the filesystem is filled again, and drawing the figures stops with an error naming the first."""
     runs = 24
-    spec_file = write_spec(tmp_path, SPEC.replace(str(list(DAMPING)), str([0.05 * (i + 1) for i in range(runs)])))
+    shorter = SPEC.replace("stop_time = 0.02", "stop_time = 0.005")
+    spec_file = write_spec(tmp_path, shorter.replace(str(list(DAMPING)), str([0.05 * (i + 1) for i in range(runs)])))
     out_dir = small_filesystem / "sweep"
     argv = sweep_argv(spec_file, out_dir, stand_ins, "--scheduler", client.scheduler.address)
     filler = _fill(small_filesystem, pages_left=3)
