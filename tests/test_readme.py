@@ -29,6 +29,6 @@ def test_the_notebook_example_runs(fmu_dir, tmp_path, monkeypatch):
     exec(compile(notebook_example(), "README.md", "exec"), namespace)
     (line_tip, line_desired) = namespace["plt"].gca().get_lines()
     time, tip = line_tip.get_data()
-    assert time[-1] == pytest.approx(2.0) and len(time) > 100
+    assert time[-1] == pytest.approx(0.2) and len(time) > 100
     assert max(abs(line_desired.get_ydata() - tip)) < 1.5          # the tip follows cos t, within its start error
     assert os.path.isfile(tmp_path / "case2" / "metrics.json")

@@ -26,7 +26,7 @@ from flexarm.orchestration.cosim import master
 from flexarm.orchestration.cosim.progress import progress_for
 from flexarm.orchestration.cosim.system import plan_system
 from flexarm.orchestration.engines.runner import RESULTS_CSV, run_scenario
-from flexarm.orchestration.engines.scenarios import make_scenario, paper_scenarios
+from flexarm.orchestration.engines.scenarios import DEFAULT_MASTER, make_scenario, paper_scenarios
 from flexarm.orchestration.errors import ConfigurationError
 from flexarm.orchestration.interop.ssp import (
     NS,
@@ -151,7 +151,7 @@ def test_package_written_the_old_way_is_read_with_its_settings(case2, tmp_path):
     assert root[-1].tag == f"{{{NS['ssd']}}}Annotations" and root.find(f"{{{NS['ssd']}}}System/*"
                                                                          f"[@type='org.openmodelica']") is None
     system = read_ssp_system(old, tmp_path / "unzipped")
-    assert (system.stop_time, system.step, system.master, system.output_interval) == (0.5, STEP, "gauss-seidel", 1e-3)
+    assert (system.stop_time, system.step, system.master, system.output_interval) == (0.5, STEP, DEFAULT_MASTER, 1e-3)
     assert system.scenario == {"case": "2", "controller": "proposed", "alpha": "0.8"}
     assert len(simulate_with_fmpy(old, stop_time=3 * STEP)) in (3, 4)      # the step from the old annotation
 
