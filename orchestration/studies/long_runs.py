@@ -34,7 +34,7 @@ import sys
 import tempfile
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence, TypedDict
+from typing import Any, Dict, List, Mapping, Optional, Sequence, TypedDict, cast
 
 import numpy as np
 from fmpy import read_model_description
@@ -167,7 +167,7 @@ def model_energy_drift(duration: float = ENERGY_TIME,
     delta = np.zeros((2, MAX_MODES))
     delta[:, 0] = FREE_DELTA_1
     x = model.initial_state(theta_dot=FREE_THETA_DOT, delta=delta)
-    integrator = Ros34pw2Integrator(model, **(tolerances or {}))
+    integrator = Ros34pw2Integrator(model, **cast(Dict[str, Any], tolerances or {}))   # rtol, atol
     t, energies, samples = 0.0, [model.energy(x)], []
     for end in (f * duration for f in CHECKPOINT_FRACTIONS):
         x = integrator.advance(x, np.zeros(2), end - t)

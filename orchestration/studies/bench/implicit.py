@@ -5,7 +5,7 @@ import cProfile
 import pstats
 from dataclasses import replace
 from pathlib import Path
-from typing import Dict
+from typing import Any, Dict
 
 from flexarm.orchestration.cosim.implicit_master import IMPLICIT
 from flexarm.orchestration.engines.scenarios import Scenario
@@ -15,12 +15,14 @@ from flexarm.orchestration.studies.bench.timing import median_of, time_run
 GAUSS_SEIDEL = "gauss-seidel"
 
 
-def implicit_cost(scenario: Scenario, fmus, repeats: int, work_dir: Path) -> Dict[str, object]:
+def implicit_cost(scenario: Scenario, fmus, repeats: int, work_dir: Path) -> Dict[str, Any]:
     """Microseconds per communication step of the implicit and the Gauss-Seidel master on `scenario`,
     their ratio, the implicit master's work per step and the share of its stepping time (under
     cProfile) spent getting, setting and freeing FMU states."""
-    runs = {m: median_of(repeats, lambda m=m: time_run(replace(scenario, master=m), fmus, work_dir), "stepping_s")
-            for m in (GAUSS_SEIDEL, IMPLICIT)}
+    def timed(master: str) -> Dict[str, Any]:
+        return median_of(repeats, lambda: time_run(replace(scenario, master=master), fmus, work_dir), "stepping_s")
+
+    runs = {m: timed(m) for m in (GAUSS_SEIDEL, IMPLICIT)}
     implicit, gauss_seidel = runs[IMPLICIT], runs[GAUSS_SEIDEL]
     stats = implicit["iteration"]
     profiler = cProfile.Profile()
@@ -29,7 +31,7 @@ def implicit_cost(scenario: Scenario, fmus, repeats: int, work_dir: Path) -> Dic
         profiled = time_run(replace(scenario, master=IMPLICIT), fmus, work_dir)
     finally:
         profiler.disable()
-    stats_of_profile = pstats.Stats(profiler).stats
+    stats_of_profile = pstats.Stats(profiler).stats  # type: ignore[attr-defined]  # not in typeshed
     state_s = sum(cumulative_time(stats_of_profile, "fmpy/fmi2.py", f) for f in
                   ("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate"))
     return {"scenario": scenario.name, "steps": implicit["macro_steps"],

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cProfile
 import pstats
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Any, Dict, List, Optional
 
 from flexarm.orchestration.engines.scenarios import Scenario
 from flexarm.orchestration.errors import ConfigurationError
@@ -14,7 +14,7 @@ from flexarm.orchestration.studies.bench.timing import median_of, time_run
 
 
 def monolithic_start(scenario: Scenario, repeats: int, fmus, work_dir: Path,
-                     missing: List[str]) -> Optional[Dict[str, object]]:
+                     missing: List[str]) -> Optional[Dict[str, Any]]:
     """The monolithic run `scenario`: the timed run (median of `repeats`) and a cProfile split of one
     more; None (with a note in `missing`) without the engine."""
     try:
@@ -28,7 +28,7 @@ def monolithic_start(scenario: Scenario, repeats: int, fmus, work_dir: Path,
         time_run(scenario, fmus, work_dir)
     finally:
         profiler.disable()
-    stats = pstats.Stats(profiler).stats
+    stats = pstats.Stats(profiler).stats  # type: ignore[attr-defined]  # not in typeshed
     engine = "orchestration/engines/monolithic.py"
     stepping = cumulative_time(stats, engine, "execute")
     parts = {"compiled integration (C, between events)": cumulative_time(

@@ -7,7 +7,7 @@ import statistics
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, Dict, List, Sequence
+from typing import Any, Callable, Dict, List, Sequence
 
 from fmpy.fmi2 import fmi2True
 
@@ -53,9 +53,15 @@ def bare_fmpy_seconds(ports: Sequence[master.Port], h: float, n_steps: int) -> f
     return time.perf_counter() - t0
 
 
+def _instance(port: master.Port) -> Any:
+    """The port's fmpy instance (`on_instances` instantiates every unit before measuring)."""
+    assert port.unit.fmu is not None, f"{port.unit.name} is not instantiated"
+    return port.unit.fmu
+
+
 def fmpy_api_seconds(ports: Sequence[master.Port], h: float, n_steps: int) -> float:
     """Time of n_steps Gauss-Seidel steps written with fmpy's ``setReal``, ``doStep``, ``getReal``."""
-    calls = [(p.unit.fmu, list(p.in_vr), [j for _, j in p.feeds], p.row, list(p.out_vr), p.out_view)
+    calls = [(_instance(p), list(p.in_vr), [j for _, j in p.feeds], p.row, list(p.out_vr), p.out_view)
              for p in ports]
     t0 = time.perf_counter()
     for k in range(n_steps):
@@ -69,7 +75,7 @@ def fmpy_api_seconds(ports: Sequence[master.Port], h: float, n_steps: int) -> fl
     return time.perf_counter() - t0
 
 
-def master_overhead(scenario: Scenario, fmus, n_steps: int, repeats: int, work_dir: Path) -> Dict[str, object]:
+def master_overhead(scenario: Scenario, fmus, n_steps: int, repeats: int, work_dir: Path) -> Dict[str, Any]:
     """Microseconds per communication step: the master (results written as in a run), the bare fmpy
     calls and fmpy's high-level API, on fresh instances each, for the first n_steps of `scenario`."""
     scenario = replace(scenario, stop_time=n_steps * scenario.step)

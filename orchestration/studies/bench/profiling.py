@@ -7,7 +7,7 @@ import cProfile
 import pstats
 import re
 from pathlib import Path
-from typing import Dict, Optional
+from typing import Any, Dict, Optional
 
 from flexarm.orchestration.cosim.system import plan_system
 from flexarm.orchestration.engines.scenarios import Scenario
@@ -31,7 +31,7 @@ def cumulative_time(stats, file_end: str, function: str, callers_in: Optional[st
     return total
 
 
-def profile_step(scenario: Scenario, fmus, work_dir: Path) -> Dict[str, object]:
+def profile_step(scenario: Scenario, fmus, work_dir: Path) -> Dict[str, Any]:
     """cProfile of one co-simulation run: the stepping time split into parts (seconds, share of the
     stepping time); set-up and freeing of the instances apart."""
     instance_of = {u.description.coSimulation.modelIdentifier: u.name
@@ -42,7 +42,7 @@ def profile_step(scenario: Scenario, fmus, work_dir: Path) -> Dict[str, object]:
         run = time_run(scenario, fmus, work_dir)
     finally:
         profiler.disable()
-    stats = pstats.Stats(profiler).stats
+    stats = pstats.Stats(profiler).stats  # type: ignore[attr-defined]  # not in typeshed
     fmu_steps: Dict[str, float] = {}
     for (file, _, name), (_, _, _, cumulative, _) in stats.items():
         found = _FMU_PACKAGE.search(file)

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from typing import Dict
+from typing import Any, Dict
 
 from flexarm.orchestration.studies.long_runs import format_long_runs
 
@@ -11,7 +11,7 @@ def _g(value, digits: int = 3) -> str:
     return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) else f"{value:.{digits}g}"
 
 
-def format_report(report: Dict[str, object]) -> str:
+def format_report(report: Dict[str, Any]) -> str:
     """The report as the tables printed by ``flexarm bench``."""
     m, s = report["machine"], report["settings"]
     lines = [f"machine: {m['cpu_count']} CPUs {m['machine']}, Python {m['python']}, numpy {m['numpy']}, "

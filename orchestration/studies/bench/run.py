@@ -9,7 +9,7 @@ import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 import numpy as np
 
@@ -57,7 +57,7 @@ REPRODUCE_MODULE = "flexarm.orchestration.studies.reproduce"
 COMMAND_MODULE = "flexarm.orchestration.cli"
 
 
-def engine_runs(engine: str, settings: Settings, fmus, work_dir: Path, missing: List[str]) -> List[Dict[str, object]]:
+def engine_runs(engine: str, settings: Settings, fmus, work_dir: Path, missing: List[str]) -> List[Dict[str, Any]]:
     """The scenario runs and the scaling runs of one engine; [] (and a note in `missing`) if it is absent."""
     stop = {REFERENCE.name: settings.stop_time, DIVERGING.name: settings.diverging_stop_time}
     plan = [(replace(s, engine=engine, stop_time=stop[s.name]), "scenario") for s in SCENARIOS]
@@ -91,7 +91,8 @@ def rhs_costs(seconds: float, repeats: int) -> Dict[str, float]:
     q, qd, tau = x[:n], x[n:], np.array([0.1, -0.05])
     costs = {"ArmModel.derivative": per_call_us(lambda: model.derivative(x, tau), seconds, repeats),
              "ArmModel.mass_and_bias": per_call_us(lambda: model.mass_and_bias(q, qd), seconds, repeats)}
-    inputs = tuple(rng.uniform(-0.5, 0.5, 2) for _ in range(5))   # e, e_dot, y_d, y_d_dot, y_d_ddot
+    e, e_dot, y_d, y_d_dot, y_d_ddot = (rng.uniform(-0.5, 0.5, 2) for _ in range(5))
+    inputs = (e, e_dot, y_d, y_d_dot, y_d_ddot)
     for law in (ProposedLaw(), LewisLaw()):
         z = law.initial_state() + 0.01 * rng.standard_normal(law.n_states)
         name = type(law).__name__
@@ -128,7 +129,7 @@ def time_reproduce(fmu_dir: Optional[Path], work_dir: Path, missing: List[str]) 
     return seconds
 
 
-def _reference(runs: List[Dict[str, object]]) -> Optional[float]:
+def _reference(runs: List[Dict[str, Any]]) -> Optional[float]:
     return next((r["s_per_sim_s"] for r in runs if r["role"] == "scenario" and r["scenario"] == REFERENCE.name),
                 None)
 
@@ -141,7 +142,7 @@ def sweep_throughputs(fmus) -> Dict[str, float]:
 
 
 def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: bool = False, long: bool = False,
-              say: Callable[[str], None] = lambda line: None, sweep: bool = False) -> Dict[str, object]:
+              say: Callable[[str], None] = lambda line: None, sweep: bool = False) -> Dict[str, Any]:
     """Every measurement of the module docstring; the JSON-ready report."""
     fmus = find_fmus(fmu_dir)
     missing: List[str] = []
@@ -149,7 +150,7 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
         work_dir = Path(work)
         say("stand-in FMUs")
         stand_ins = find_fmus(stand_in_dir(build_stand_ins(work_dir / "stand_in_build"), work_dir / "stand_ins"))
-        runs: Dict[str, List[Dict[str, object]]] = {}
+        runs: Dict[str, List[Dict[str, Any]]] = {}
         for engine in ("cosim", "monolithic"):
             say(f"{engine} runs")
             runs[engine] = engine_runs(engine, settings, fmus, work_dir, missing)

@@ -10,7 +10,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
-from typing import Callable, Dict
+from typing import Any, Callable, Dict
 
 import fmpy
 import numpy as np
@@ -40,7 +40,7 @@ class TimedSink:
         self.rows += 1
 
 
-def median_of(repeats: int, measure: Callable[[], Dict[str, object]], key: str) -> Dict[str, object]:
+def median_of(repeats: int, measure: Callable[[], Dict[str, Any]], key: str) -> Dict[str, Any]:
     """Run `measure` `repeats` times; the run with the median `key`, with every repeat's value."""
     runs = sorted((measure() for _ in range(repeats)), key=lambda r: r[key])
     chosen = dict(runs[(len(runs) - 1) // 2])
@@ -65,14 +65,14 @@ def per_call_us(function: Callable[[], object], seconds: float, repeats: int) ->
     return statistics.median(samples)
 
 
-def machine() -> Dict[str, object]:
+def machine() -> Dict[str, Any]:
     return {"cpu_count": os.cpu_count(), "machine": platform.machine(),
             "processor": platform.processor() or None, "platform": platform.platform(),
             "python": platform.python_version(), "numpy": np.__version__, "fmpy": fmpy.__version__,
             "pythonfmu": pythonfmu.__version__}
 
 
-def time_run(scenario: Scenario, fmus: Dict[str, Path], work_dir: Path) -> Dict[str, object]:
+def time_run(scenario: Scenario, fmus: Dict[str, Path], work_dir: Path) -> Dict[str, Any]:
     """One run of `scenario` writing its CSV like `runner.run_scenario`; its times and how it ended."""
     out_dir = Path(tempfile.mkdtemp(prefix="run_", dir=work_dir))
     sink = TimedSink(ResultSink(out_dir))
