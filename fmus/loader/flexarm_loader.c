@@ -15,12 +15,39 @@
  *  - status mapping: the Python slaves report an invalid call by logging at fmi2Error and returning
  *    normally (the instance stays usable), so a call that logged an fmi2Error returns fmi2Error
  *    unless the binary reported something worse. fmi2Fatal (an unexpected Python exception) is kept.
+ *
+ * The fast path: this library serves the calls of every communication step itself, without Python.
+ * While pythonfmu's binary constructs the Python slave (in fmi2Instantiate and fmi2Reset), the slave
+ * finds this library (already loaded, by its path binaries/linux64/<model>.so next to the FMU's
+ * resources) and calls flexarm_loader_attach with the address of a flexarm_shared block it owns and
+ * keeps for its lifetime (fmus/base/fast_path.py). The block holds the slave's time, whether it is in
+ * Step Mode and, from its first entry into Step Mode on, per value reference the address of its Real
+ * value in the slave's buffer, its role and its bounds, plus the slave's native step and refresh
+ * functions, if it has them. While `stepping` is set:
+ *
+ *  - fmi2SetReal of inputs only, every value finite and inside its [min, max], writes the values into
+ *    the buffer: Python reads them there;
+ *  - fmi2GetReal of served variables reads them from the buffer, after one call of `refresh` when an
+ *    output the native code computes on demand is among them;
+ *  - fmi2DoStep with a finite step size > 0 at the slave's time (the tolerance Python uses) calls
+ *    `step`, which takes the whole step and returns 0, or returns nonzero having changed nothing;
+ *    the time then advances to t + h, as in Python.
+ *
+ * Every other call, and any of these that the fast path does not serve (a value Python refuses, a
+ * variable without an address, no native step, another state), goes to Python as before, which
+ * checks, logs and answers it: the rules and messages stay Python's. Python sets and clears
+ * `stepping` with the FMI state; this library forgets the block when the Python instance goes
+ * (fmi2Reset, fmi2FreeInstance, an fmi2Fatal). A C host without Python runs the same way: the block
+ * is plain memory. FLEXARM_NO_FAST_PATH=1 keeps every call on the Python path (the slave does not
+ * attach).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stddef.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -37,16 +64,11 @@
     X(fmi2EnterInitializationMode, (fmi2Component c), (inst->inner))                                    \
     X(fmi2ExitInitializationMode, (fmi2Component c), (inst->inner))                                     \
     X(fmi2Terminate, (fmi2Component c), (inst->inner))                                                  \
-    X(fmi2Reset, (fmi2Component c), (inst->inner))                                                      \
-    X(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]),      \
-      (inst->inner, vr, nvr, value))                                                                    \
     X(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]), \
       (inst->inner, vr, nvr, value))                                                                    \
     X(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]), \
       (inst->inner, vr, nvr, value))                                                                    \
     X(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]),  \
-      (inst->inner, vr, nvr, value))                                                                    \
-    X(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]), \
       (inst->inner, vr, nvr, value))                                                                    \
     X(fmi2SetInteger,                                                                                   \
       (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]),          \
@@ -79,9 +101,6 @@
     X(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr,        \
                                      const fmi2Integer order[], fmi2Real value[]),                      \
       (inst->inner, vr, nvr, order, value))                                                             \
-    X(fmi2DoStep, (fmi2Component c, fmi2Real currentCommunicationPoint,                                 \
-                   fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint),        \
-      (inst->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint)) \
     X(fmi2CancelStep, (fmi2Component c), (inst->inner))                                                 \
     X(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *value), (inst->inner, s, value)) \
     X(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *value), (inst->inner, s, value)) \
@@ -91,6 +110,17 @@
       (inst->inner, s, value))                                                                          \
     X(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind s, fmi2String *value),                \
       (inst->inner, s, value))
+
+/* ---- the functions the fast path serves, or that start a new Python instance ------------------------- */
+#define FMI2_SERVED(X)                                                                                   \
+    X(fmi2Reset, (fmi2Component c), (inst->inner))                                                      \
+    X(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]),      \
+      (inst->inner, vr, nvr, value))                                                                    \
+    X(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]), \
+      (inst->inner, vr, nvr, value))                                                                    \
+    X(fmi2DoStep, (fmi2Component c, fmi2Real currentCommunicationPoint,                                 \
+                   fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint),        \
+      (inst->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint))
 
 #define INNER_LIBRARY "pythonfmu-export.so"
 #define PYTHON_SETTINGS "flexarm_python.txt"
@@ -102,6 +132,7 @@ static struct {
                                      fmi2Boolean, fmi2Boolean);
     void (*fmi2FreeInstance)(fmi2Component);
     FMI2_FORWARDED(POINTER_MEMBER)
+    FMI2_SERVED(POINTER_MEMBER)
 } inner;
 
 static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
@@ -119,9 +150,30 @@ static void (*inner_finalize)(void);
 
 static void release_python_state(void) { inner_finalize(); }
 
+/* ---- the block a Python slave shares with this library (fmus/base/fast_path.py, SharedBlock) -------- */
+#define FLEXARM_SHARED_VERSION 1
+enum { ROLE_NONE = 0, ROLE_READ = 1, ROLE_INPUT = 2, ROLE_COMPUTED = 3 };
+
+typedef struct {
+    uint32_t version;             /* FLEXARM_SHARED_VERSION */
+    int32_t stepping;             /* nonzero while the slave is in Step Mode and the tables below exist */
+    double time;                  /* the slave's time (its only copy) */
+    double time_rtol, time_atol;  /* fmi2DoStep's communication point must be within these of `time` */
+    size_t n_vr;                  /* value references 0 .. n_vr - 1 */
+    double *const *real;          /* per value reference: address of its Real value in the slave's buffer */
+    const uint8_t *role;          /* per value reference: ROLE_* (ROLE_NONE: not served) */
+    const double *low, *high;     /* per value reference: the bounds of a value set (+-inf when none) */
+    int (*step)(void *context, double h); /* the whole step, 0 when taken; NULL: Python steps */
+    void *step_context;
+    int (*refresh)(void *context); /* brings the ROLE_COMPUTED outputs up to date, 0 on success */
+    void *refresh_context;
+} flexarm_shared;
+
 /* ---- one instance ---------------------------------------------------------------------------------- */
 typedef struct {
     fmi2Component inner;
+    flexarm_shared *shared;          /* the Python slave's block, NULL when it has none (or is gone) */
+    unsigned long long served[3];    /* calls the fast path answered: fmi2GetReal, fmi2SetReal, fmi2DoStep */
     fmi2CallbackFunctions host;      /* the host's callbacks, copied */
     fmi2CallbackFunctions callbacks; /* handed to the inner binary, which keeps the pointer */
     int host_logging;
@@ -171,7 +223,70 @@ static void relay_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Stat
 }
 
 static fmi2Status settle(Instance *inst, fmi2Status status) {
+    if (status == fmi2Fatal) inst->shared = NULL; /* pythonfmu dropped the Python instance and its block */
     return (inst->error_logged && status < fmi2Error) ? fmi2Error : status;
+}
+
+/* The instance whose Python slave is being constructed on this thread (in fmi2Instantiate, fmi2Reset). */
+static __thread Instance *constructing;
+
+/* Called by the Python slave while it is constructed: this instance's calls may use its block from now
+ * on. Returns 1 if attached, 0 if no instance of this library is being constructed or the block is not
+ * of this library's version and size. */
+FMI2_EXPORT int flexarm_loader_attach(flexarm_shared *shared, size_t size) {
+    Instance *inst = constructing;
+    if (!inst || !shared || size != sizeof *shared || shared->version != FLEXARM_SHARED_VERSION) return 0;
+    inst->shared = shared;
+    constructing = NULL;
+    return 1;
+}
+
+/* ---- the fast path (see the header comment) -------------------------------------------------------- */
+enum { SERVED_GET, SERVED_SET, SERVED_STEP };
+
+/* How many fmi2GetReal, fmi2SetReal and fmi2DoStep calls of instance `c` the fast path answered (for
+ * flexarm bench and the tests); 0 for a NULL instance. */
+FMI2_EXPORT int flexarm_loader_served(fmi2Component c, unsigned long long counts[3]) {
+    const Instance *inst = (const Instance *)c;
+    if (!inst || !counts) return 0;
+    memcpy(counts, inst->served, sizeof inst->served);
+    return 1;
+}
+
+static int serve_set_real(const flexarm_shared *s, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Real value[]) {
+    if (!s || !s->stepping || (nvr && (!vr || !value))) return 0;
+    for (size_t i = 0; i < nvr; i++) {
+        const fmi2ValueReference r = vr[i];
+        /* Python's test (validation.finite_within): low <= v <= high and v finite */
+        if (r >= s->n_vr || s->role[r] != ROLE_INPUT || !(s->low[r] <= value[i] && value[i] <= s->high[r]) ||
+            !isfinite(value[i]))
+            return 0;
+    }
+    for (size_t i = 0; i < nvr; i++) *s->real[vr[i]] = value[i];
+    return 1;
+}
+
+static int serve_get_real(const flexarm_shared *s, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+    if (!s || !s->stepping || (nvr && (!vr || !value))) return 0;
+    int computed = 0;
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= s->n_vr || s->role[vr[i]] == ROLE_NONE) return 0;
+        computed |= s->role[vr[i]] == ROLE_COMPUTED;
+    }
+    if (computed && (!s->refresh || s->refresh(s->refresh_context) != 0)) return 0;
+    for (size_t i = 0; i < nvr; i++) value[i] = *s->real[vr[i]];
+    return 1;
+}
+
+static int serve_do_step(flexarm_shared *s, double t, double h) {
+    if (!s || !s->stepping || !s->step) return 0;
+    /* Python's test (lifecycle.check_step) */
+    const double tolerance = s->time_rtol * fmax(1.0, fabs(s->time)) + s->time_atol;
+    if (!(isfinite(h) && h > 0.0) || !(isfinite(t) && fabs(t - s->time) <= tolerance)) return 0;
+    if (s->step(s->step_context, h) != 0) return 0;
+    s->time = t + h;
+    return 1;
 }
 
 /* ---- locating and loading Python and the inner binary -------------------------------------------- */
@@ -258,11 +373,13 @@ static const char *load_inner(char *error, size_t size) {
     LOAD_SYMBOL(fmi2Instantiate, , )
     LOAD_SYMBOL(fmi2FreeInstance, , )
     FMI2_FORWARDED(LOAD_SYMBOL)
+    FMI2_SERVED(LOAD_SYMBOL)
 #define CHECK_SYMBOL(name, params, args) \
     if (!inner.name) { snprintf(error, size, "%s lacks %s", path, #name); return error; }
     CHECK_SYMBOL(fmi2Instantiate, , )
     CHECK_SYMBOL(fmi2FreeInstance, , )
     FMI2_FORWARDED(CHECK_SYMBOL)
+    FMI2_SERVED(CHECK_SYMBOL)
     *(void **)&inner_finalize = dlsym(handle, "finalizePythonInterpreter");
     if (inner_finalize && dlopen(self.dli_fname, RTLD_NOW | RTLD_NODELETE)) atexit(release_python_state);
     return NULL;
@@ -303,8 +420,10 @@ FMI2_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     inst->callbacks.logger = relay_logger;
     inst->callbacks.componentEnvironment = inst;
     inst->host_logging = loggingOn;
+    constructing = inst;
     inst->inner = inner.fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &inst->callbacks,
                                         visible, fmi2True);
+    constructing = NULL;
     if (!inst->inner) {
         free(inst);
         return NULL;
@@ -315,6 +434,7 @@ FMI2_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
 FMI2_EXPORT void fmi2FreeInstance(fmi2Component c) {
     Instance *inst = (Instance *)c;
     if (!inst) return;
+    inst->shared = NULL;
     inner.fmi2FreeInstance(inst->inner);
     free_categories(inst);
     free(inst);
@@ -339,11 +459,62 @@ FMI2_EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingO
     return fmi2OK;
 }
 
-#define DEFINE_FORWARDER(name, params, args)          \
-    FMI2_EXPORT fmi2Status name params {              \
-        Instance *inst = (Instance *)c;               \
-        if (!inst) return fmi2Error;                  \
-        inst->error_logged = 0;                       \
-        return settle(inst, inner.name args);         \
+/* The call forwarded to the inner binary, its status mapped. */
+#define FORWARD(name, args)                   \
+    do {                                      \
+        inst->error_logged = 0;               \
+        return settle(inst, inner.name args); \
+    } while (0)
+
+#define DEFINE_FORWARDER(name, params, args) \
+    FMI2_EXPORT fmi2Status name params {     \
+        Instance *inst = (Instance *)c;      \
+        if (!inst) return fmi2Error;         \
+        FORWARD(name, args);                 \
     }
 FMI2_FORWARDED(DEFINE_FORWARDER)
+
+/* pythonfmu's binary answers fmi2Reset with a new Python instance, which attaches its own block. */
+FMI2_EXPORT fmi2Status fmi2Reset(fmi2Component c) {
+    Instance *inst = (Instance *)c;
+    if (!inst) return fmi2Error;
+    inst->shared = NULL;
+    inst->error_logged = 0;
+    constructing = inst;
+    const fmi2Status status = settle(inst, inner.fmi2Reset(inst->inner));
+    constructing = NULL;
+    return status;
+}
+
+FMI2_EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+    Instance *inst = (Instance *)c;
+    if (!inst) return fmi2Error;
+    if (serve_get_real(inst->shared, vr, nvr, value)) {
+        inst->served[SERVED_GET]++;
+        return fmi2OK;
+    }
+    FORWARD(fmi2GetReal, (inst->inner, vr, nvr, value));
+}
+
+FMI2_EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                   const fmi2Real value[]) {
+    Instance *inst = (Instance *)c;
+    if (!inst) return fmi2Error;
+    if (serve_set_real(inst->shared, vr, nvr, value)) {
+        inst->served[SERVED_SET]++;
+        return fmi2OK;
+    }
+    FORWARD(fmi2SetReal, (inst->inner, vr, nvr, value));
+}
+
+FMI2_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
+                                  fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
+    Instance *inst = (Instance *)c;
+    if (!inst) return fmi2Error;
+    if (serve_do_step(inst->shared, currentCommunicationPoint, communicationStepSize)) {
+        inst->served[SERVED_STEP]++;
+        return fmi2OK;
+    }
+    FORWARD(fmi2DoStep, (inst->inner, currentCommunicationPoint, communicationStepSize,
+                         noSetFMUStatePriorToCurrentPoint));
+}

@@ -215,9 +215,18 @@ class ArmModel:
         ``divergence_ratio``. Used by the plant FMU and the monolithic engine alike.
         """
         if not np.all(np.isfinite(x)):
-            return "the state became non-finite"
-        ratio = np.abs(self.tip_deflections(x)[0]) / np.asarray(self.params.l, float)
-        if np.any(ratio > divergence_ratio):
-            i = int(np.argmax(ratio))
-            return f"|d[{i + 1}]| / l[{i + 1}] = {ratio[i]:.3g} exceeds divergence_ratio = {divergence_ratio:g}"
-        return None
+            return NON_FINITE_STATE
+        return ratio_divergence(np.abs(self.tip_deflections(x)[0]) / np.asarray(self.params.l, float),
+                                divergence_ratio)
+
+
+#: Why a state with a non-finite entry left the model's range (``ArmModel.divergence``).
+NON_FINITE_STATE = "the state became non-finite"
+
+
+def ratio_divergence(ratio: np.ndarray, divergence_ratio: float) -> Optional[str]:
+    """Why tip deflection ratios |d_i| / l_i `ratio` are beyond `divergence_ratio`, or None."""
+    if np.any(ratio > divergence_ratio):
+        i = int(np.argmax(ratio))
+        return f"|d[{i + 1}]| / l[{i + 1}] = {ratio[i]:.3g} exceeds divergence_ratio = {divergence_ratio:g}"
+    return None

@@ -60,6 +60,13 @@ class StepFailure(RuntimeError):
     """The integrator could not meet its tolerance (step size underflow or non-finite state)."""
 
 
+def failure_message(status: int, control: np.ndarray) -> str:
+    """Why `advance` returned `status` (STEP_UNDERFLOW or NOT_FINITE), `control` as it left it."""
+    if status == STEP_UNDERFLOW:
+        return f"step size {control[H]:.3g} s fell below {control[H_MIN]:.3g} s"
+    return "the state or the inertia matrix became non-finite or indefinite"
+
+
 def cholesky_solve(S: np.ndarray, b: np.ndarray, out: np.ndarray) -> bool:
     """Solve S out = b for symmetric positive definite S (overwritten by its Cholesky factor)."""
     n = S.shape[0]
@@ -232,8 +239,6 @@ class Ros34pw2Integrator:
         else:
             status = advance(self._x, self._tau, float(duration), self.control, self.rtol, self.atol,
                              self._k, self._dmp, self.model.terms_parameters, self.model.terms)
-        if status == STEP_UNDERFLOW:
-            raise StepFailure(f"step size {self.control[H]:.3g} s fell below {self.control[H_MIN]:.3g} s")
-        if status == NOT_FINITE:
-            raise StepFailure("the state or the inertia matrix became non-finite or indefinite")
+        if status in (STEP_UNDERFLOW, NOT_FINITE):
+            raise StepFailure(failure_message(status, self.control))
         return self._x.copy()

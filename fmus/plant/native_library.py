@@ -2,9 +2,10 @@
 
 The generated inertia terms and the ROS34PW2 step loop exist twice: as C (fast) and as plain Python
 (``arm_terms/``, ``integrator.advance``; the same expressions and the same algorithm, about a hundred times
-slower). The library ``native/libflexarm_plant.so`` is looked up as `fmus.c_compiler.SharedLibrary`
-describes (bundled by ``flexarm build`` into the plant FMU, else compiled once into a cache); without it
-the Python twins are used.
+slower). The plant FMU's whole communication step is C too (``native/plant_step.c``, see `native_step`).
+The library ``native/libflexarm_plant.so`` is looked up as `fmus.c_compiler.SharedLibrary` describes
+(bundled by ``flexarm build`` into the plant FMU, else compiled once into a cache); without it the
+Python twins are used.
 """
 import ctypes
 from pathlib import Path
@@ -14,8 +15,8 @@ import numpy as np
 from .. import c_compiler
 
 SOURCE_DIR = Path(__file__).resolve().parent / "native"
-SOURCES = tuple(SOURCE_DIR / name for name in ("arm_terms.c", "integrator.c"))
-HEADERS = (SOURCE_DIR / "arm_terms.h",)
+SOURCES = tuple(SOURCE_DIR / name for name in ("arm_terms.c", "integrator.c", "plant_step.c"))
+HEADERS = tuple(SOURCE_DIR / name for name in ("arm_terms.h", "integrator.h"))
 LIBRARY_NAME = "libflexarm_plant" + c_compiler.LIBRARY_SUFFIX
 
 _double_p = c_compiler.DOUBLE_P

@@ -3,7 +3,8 @@
 Wraps ``arm_model.ArmModel`` (the dynamics) and ``integrator.Ros34pw2Integrator`` (the stiff-aware
 integration over each communication step with the torque held). The outputs depend on the state only,
 never directly on the torque input, so a master can close a loop through this FMU without an algebraic
-loop.
+loop. With the plant's C library the whole step runs in C (:mod:`.native_step`), which the FMU's loader
+also calls directly; without it, in Python.
 """
 from typing import Any, Dict, Optional, Tuple
 
@@ -11,8 +12,9 @@ import numpy as np
 from pythonfmu.enums import Fmi2Status
 
 from ..base import FlexarmSlave
-from .arm_model import MAX_MODES, ArmModel, ArmOutputs, ArmParameters
-from .integrator import Ros34pw2Integrator, StepFailure
+from .arm_model import MAX_MODES, NON_FINITE_STATE, ArmModel, ArmOutputs, ArmParameters, ratio_divergence
+from .integrator import NOT_FINITE, STEP_UNDERFLOW, Ros34pw2Integrator, StepFailure
+from .native_step import DIVERGED, PASSES_LIMIT, STATE_NOT_FINITE, PlantStep
 
 _DEFAULTS = ArmParameters()
 _PER_LINK = (
@@ -92,7 +94,8 @@ class FlexibleArm(FlexarmSlave):
         self.integrator: Optional[Ros34pw2Integrator] = None
         self._built_for: Optional[bytes] = None   # parameter_key() of the model and integrator
         self.x: Optional[np.ndarray] = None       # view of the state in x_all
-        self._energy: Optional[float] = None      # of the state x, computed when first read
+        self.native: Optional[PlantStep] = None   # the step in C, with the plant's library
+        self._energy: Optional[float] = None      # of the state x, computed when first read (Python step)
 
     def _parameters(self) -> ArmParameters:
         values = {name: tuple(float(v) for v in getattr(self, name)) for name, _, _ in _PER_LINK}
@@ -111,6 +114,13 @@ class FlexibleArm(FlexarmSlave):
         self.integrator = Ros34pw2Integrator(self.model, rtol=self.rtol, atol=self.atol, control=self.control)
         self._built_for = self.parameter_key()
         self.x = self.x_all[:2 * self.model.n_q]
+        self.native = PlantStep.create(self, self.model)
+        if self.native is None:
+            self.use_native(None)
+        else:
+            self.native.resync(self._deflection_warned)
+            step, refresh = self.native.native_functions()
+            self.use_native(step, refresh, computed=("energy",))
         return self.model, self.integrator
 
     def _running(self) -> Tuple[ArmModel, Ros34pw2Integrator, np.ndarray]:
@@ -127,32 +137,69 @@ class FlexibleArm(FlexarmSlave):
         self.f = np.zeros((2, MAX_MODES))
         for i, freq in enumerate(model.frequencies_hz):
             self.f[i, :len(freq)] = freq
-        self._publish(model.outputs(x, self.alpha))
+        if self.native is not None:
+            self.native.publish()
+        else:
+            self._publish(model.outputs(x, self.alpha))
 
     def advance(self, t: float, h: float) -> bool:
+        native = self.native
+        if native is None:
+            return self._advance_in_python(t, h)
+        status = native.step(h)
+        if status in (STEP_UNDERFLOW, NOT_FINITE):
+            return self._integration_failed(t, h, native.failure(status))
+        if status in (STATE_NOT_FINITE, DIVERGED):
+            reason = ratio_divergence(native.ratio_new, self.divergence_ratio) if status == DIVERGED else None
+            return self._diverged(t, h, reason or NON_FINITE_STATE)
+        native.commit()
+        if status == PASSES_LIMIT:
+            self._warn_deflection(t + h, self.deflection_ratio)
+        return True
+
+    def _advance_in_python(self, t: float, h: float) -> bool:
+        """`advance` without the plant's library: the same step in Python and numpy."""
         model, integrator, x = self._running()
         try:
             x = integrator.advance(x, self.tau, h)
         except StepFailure as failure:
-            self.log(f"integration failed in [{t:.6g}, {t + h:.6g}] s: {failure}; state kept at t = {t:.6g} s",
-                     Fmi2Status.discard)
-            return False
+            return self._integration_failed(t, h, str(failure))
         reason = model.divergence(x, self.divergence_ratio)
         if reason is not None:
-            self.log(f"diverged at t = {t + h:.6g} s: {reason}; state kept at t = {t:.6g} s", Fmi2Status.discard)
-            return False
+            return self._diverged(t, h, reason)
         out = model.outputs(x, self.alpha)
-        ratio = out.deflection_ratio
         self._running()[2][:] = x
         self._publish(out)
-        if np.any(ratio > self.deflection_ratio_limit):
-            i = int(np.argmax(ratio))
-            self.warn_once("small-deflection", f"t = {t + h:.6g} s: |d[{i + 1}]| / l[{i + 1}] = {ratio[i]:.3g} "
-                           f"passed deflection_ratio_limit = {self.deflection_ratio_limit:g}; the "
-                           "small-deflection model is no longer valid")
+        if np.any(out.deflection_ratio > self.deflection_ratio_limit):
+            self._warn_deflection(t + h, out.deflection_ratio)
         return True
 
+    def _integration_failed(self, t: float, h: float, why: str) -> bool:
+        self.log(f"integration failed in [{t:.6g}, {t + h:.6g}] s: {why}; state kept at t = {t:.6g} s",
+                 Fmi2Status.discard)
+        return False
+
+    def _diverged(self, t: float, h: float, reason: str) -> bool:
+        self.log(f"diverged at t = {t + h:.6g} s: {reason}; state kept at t = {t:.6g} s", Fmi2Status.discard)
+        return False
+
+    @property
+    def _deflection_warned(self) -> bool:
+        return "small-deflection" in self._warned
+
+    def _warn_deflection(self, t: float, ratio: np.ndarray) -> None:
+        """The warning, once, that at time t a deflection ratio passed deflection_ratio_limit."""
+        i = int(np.argmax(ratio))
+        self.warn_once("small-deflection", f"t = {t:.6g} s: |d[{i + 1}]| / l[{i + 1}] = {ratio[i]:.3g} "
+                       f"passed deflection_ratio_limit = {self.deflection_ratio_limit:g}; the "
+                       "small-deflection model is no longer valid")
+        if self.native is not None:
+            self.native.resync(self._deflection_warned)
+
     def _energy_at(self, index: Tuple[int, ...]) -> float:
+        if self.native is not None:
+            self.native.refresh()
+            return self.energy
         if self._energy is None and self.model is not None and self.x is not None:
             self._energy = self.model.energy(self.x)
         return self._energy or 0.0
@@ -172,9 +219,12 @@ class FlexibleArm(FlexarmSlave):
         for (a master rolling back to its own earlier state), else built for the restored ones."""
         self._energy = None
         if not self.initialized[0]:
-            self.integrator = self.x = self._built_for = None
+            self.integrator = self.x = self._built_for = self.native = None
+            self.use_native(None)
             return
         if self.integrator is None or self._built_for != self.parameter_key():
             control = self.control.copy()
             self._make_model()
             self.control[:] = control   # the restored control vector, in the integrator's (the buffer)
+        if self.native is not None:
+            self.native.resync(self._deflection_warned)

@@ -12,6 +12,8 @@
  * A step that does not return fmi2OK (an FMU that discards a step whose state left its range, or fails)
  * ends the host: it prints "stopped: fmi2DoStep(T, H) returned status S" on stderr, after the rows of
  * the steps before.
+ * At the end, for an FMU whose loader has a fast path, it prints on stderr how many calls the loader
+ * answered without Python: "served by the loader: fmi2GetReal G, fmi2SetReal S, fmi2DoStep D".
  * Exit status: 0 on success, 1 on another failed call, 2 on bad usage, 3 when a step stopped the host.
  */
 #include <dlfcn.h>
@@ -163,6 +165,11 @@ int main(int argc, char **argv) {
         }
         CHECK(terminate(c));
     }
+    int (*served)(fmi2Component, unsigned long long *) = dlsym(library, "flexarm_loader_served");
+    unsigned long long counts[3];
+    if (served && served(c, counts))
+        fprintf(stderr, "served by the loader: fmi2GetReal %llu, fmi2SetReal %llu, fmi2DoStep %llu\n", counts[0],
+                counts[1], counts[2]);
     free_instance(c);
     return 0;
 }

@@ -50,8 +50,8 @@ FMUS_PACKAGE = flexarm.fmus.__name__
 FMUS_DIR = Path(flexarm.fmus.__file__).resolve().parent
 LOADER_DIR = "loader"
 LOADER_SOURCE = FMUS_DIR / LOADER_DIR / "flexarm_loader.c"
-LOADER_FLAGS = ("-shared", "-fPIC", "-O2", "-fvisibility=hidden")
-LOADER_LIBS = ("-ldl", "-lpthread")
+LOADER_FLAGS = ("-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-ffp-contract=off")
+LOADER_LIBS = ("-ldl", "-lpthread", "-lm")
 INNER_BINARY = "pythonfmu-export.so"
 PYTHON_SETTINGS = "flexarm_python.txt"
 REQUIREMENTS = "numpy>=1.24\n"

@@ -8,11 +8,8 @@
 #include <string.h>
 
 #include "arm_terms.h"
+#include "integrator.h"
 
-#define MAX_Q 10
-#define MAX_X (2 * MAX_Q)
-
-enum { FLEXARM_OK = 0, FLEXARM_STEP_UNDERFLOW = 1, FLEXARM_NOT_FINITE = 2, FLEXARM_BAD_SIZE = 3 };
 enum { H = 0, H_MIN = 1, STEPS = 2, REJECTED = 3 };
 
 static const double GAMMA = 4.3586652150845900e-01;

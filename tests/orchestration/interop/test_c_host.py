@@ -4,6 +4,7 @@ The host process gets no LD_PRELOAD and no Python environment variables: the FMU
 Python by itself.
 """
 import math
+import re
 import zipfile
 from pathlib import Path
 
@@ -59,14 +60,24 @@ def test_demo_fmu_in_c_host(c_host, demo_fmu, tmp_path):
     assert "gain = 11.0 rejected" in messages and "fixed parameter" in messages
 
 
+def _served(messages: str):
+    """(fmi2GetReal, fmi2SetReal, fmi2DoStep) calls the loader answered without Python, from the host's report."""
+    found = re.search(r"served by the loader: fmi2GetReal (\d+), fmi2SetReal (\d+), fmi2DoStep (\d+)", messages)
+    assert found, messages
+    return tuple(int(count) for count in found.groups())
+
+
 def test_project_fmus_in_c_host(c_host, fmu_dir, tmp_path):
-    """Every project FMU, inputs slightly off their start values, all Real outputs, against fmpy."""
+    """Every project FMU, inputs slightly off their start values, all Real outputs, against fmpy; the
+    loader answers the plant's calls of every step without Python, also in a host without Python."""
     for model, fmu in fmu_dir.items():
         description = read_model_description(str(fmu))
         inputs = [(v.valueReference, nudged_start(v, k)) for k, v in enumerate(real_inputs(description))]
         outputs = [v.valueReference for v in real_outputs(description)]
-        rows, _ = _compare_with_fmpy(c_host, fmu, tmp_path / model, inputs, outputs)
+        rows, messages = _compare_with_fmpy(c_host, fmu, tmp_path / model, inputs, outputs)
         assert np.ptp(np.array(rows)[:, 2:], axis=0).max() > 0.0, f"{model}: outputs never change"
+        if model == "FlexibleArm":
+            assert _served(messages) == (RUNS * (N_STEPS + 1), RUNS * N_STEPS, RUNS * N_STEPS)
 
 
 def test_libpython_override_is_honoured(c_host, demo_fmu, tmp_path):
