@@ -68,13 +68,14 @@ def test_without_the_fast_path_python_answers_every_call(fmu_dir, tmp_path, monk
         assert _served(arm) == (0, 0, 0)
 
 
-@pytest.mark.parametrize("case, controller, alpha, stop_time, status", [
-    (1, "proposed", 0.0, 0.02, "completed"), (2, "proposed", 0.0, 0.02, "completed"),
-    (1, "proposed", 1.0, 0.05, "diverged"),        # the plant discards a step near t = 42 ms
+@pytest.mark.parametrize("case, alpha, master, stop_time, status", [
+    (1, 0.0, "gauss-seidel", 0.02, "completed"), (2, 0.0, "gauss-seidel", 0.02, "completed"),
+    (1, 0.0, "implicit", 0.01, "completed"),        # rolls the FMUs back with their states
+    (1, 1.0, "gauss-seidel", 0.05, "diverged"),     # the plant discards a step near t = 42 ms
 ])
-def test_fast_and_python_paths_give_the_same_run_bit_for_bit(fmu_dir, tmp_path, monkeypatch, case, controller,
-                                                             alpha, stop_time, status):
-    scenario = make_scenario(case, controller, alpha, stop_time=stop_time, output_interval=1e-4)
+def test_fast_and_python_paths_give_the_same_run_bit_for_bit(fmu_dir, tmp_path, monkeypatch, case, alpha, master,
+                                                             stop_time, status):
+    scenario = make_scenario(case, "proposed", alpha, master=master, stop_time=stop_time, output_interval=1e-4)
     fast = run_scenario(scenario, tmp_path / "fast", fmus=fmu_dir)
     monkeypatch.setenv("FLEXARM_NO_FAST_PATH", "1")
     slow = run_scenario(scenario, tmp_path / "slow", fmus=fmu_dir)
