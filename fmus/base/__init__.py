@@ -9,7 +9,10 @@
   for Integer variables) and `FmuInputError`, the caller's mistake;
 * :mod:`.access`: fmi2Get*/fmi2Set* as plans kept per value-reference list;
 * :mod:`.lifecycle`: the FMI 2.0 co-simulation state machine and the checks of ``fmi2DoStep``;
-* :mod:`.fmu_state`: the FMU state as serialized bytes (get, set, serialize);
+* :mod:`.storage`: the Real variables in one float64 buffer (views and slots of it);
+* :mod:`.fmu_state`: the FMU state as a flat binary snapshot (get, set, serialize);
+* :mod:`.fast_path`: the block the slave shares with the FMU's loader, which answers the calls of a
+  communication step from the buffer without Python;
 * :mod:`.model_description`: the complete modelDescription.xml;
 * :mod:`.about`: version, author, license and build time of the FMUs;
 * :mod:`.slave`: `FlexarmSlave` itself, the FMI entry points.
