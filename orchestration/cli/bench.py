@@ -18,6 +18,8 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the report as JSON")
     parser.add_argument("--quick", action="store_true", help="short runs, one repeat (seconds, for CI)")
     parser.add_argument("--reproduce", action="store_true", help="also time `flexarm reproduce`")
+    parser.add_argument("--sweep-spec", type=Path, metavar="SPEC", help="also time `flexarm sweep SPEC` with 2 "
+                        "workers (e.g. examples/sweeps/stability_map.toml, minutes)")
     parser.add_argument("--sweep", action="store_true", help="also measure sweep throughput with 1 and 2 workers")
     parser.add_argument("--long", action="store_true", help="also run the long runs: 1000 s of each paper "
                         "scenario, energy of the free undamped arm over 1000 s with the plant's default and with tight "
@@ -30,6 +32,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 def bench_command(args) -> int:
     settings = QUICK if args.quick else FULL
     report = run_bench(settings, args.fmus, reproduce=args.reproduce, long=args.long, sweep=args.sweep,
+                       sweep_spec=args.sweep_spec,
                        say=lambda line: print(f"bench: {line}", file=sys.stderr, flush=True))
     print(format_report(report))
     if args.json is not None:

@@ -23,6 +23,7 @@ COMMAND_MODULES = {
     "export-fmu": ("export_fmu", "pack a paper case into one closed-loop FMU"),
     "export-ssp": ("export_ssp", "write a paper case as an SSP 1.0 package"),
     "sweep": ("sweep", "run a parameter sweep on a Dask cluster, or plot one"),
+    "masters": ("masters", "compare the co-simulation masters with the monolithic engine"),
     "bench": ("bench", "time the engines, the master and the right-hand sides"),
 }
 

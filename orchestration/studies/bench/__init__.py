@@ -6,7 +6,9 @@ One run measures, each timing the median of `Settings.repeats` repeats (fresh FM
   of scenarios (`SCENARIOS`: one that runs its whole stop time, the reference, and one that
   diverges early), at the project's default communication step. The set-up (loading and
   initializing the FMUs or models) is timed apart; ``s_per_sim_s`` is the stepping time, from the
-  first result row to the last, divided by the simulated time reached;
+  first result row to the last, divided by the simulated time reached, and ``cpu_s_per_sim_s`` the
+  same in CPU time of the thread that runs the loop (near the wall time of an idle machine; on a
+  machine shared with other processes the wall time also counts their turns);
 * the monolithic engine over the start of the reference run (`Settings.mono_start_time`, 2 s:
   the chattering of the switching term and the start of its sliding, the costliest part of a
   run), ``mono_start_s_per_sim_s``, with a cProfile split of that run (the compiled integration,
@@ -30,6 +32,8 @@ One run measures, each timing the median of `Settings.repeats` repeats (fresh FM
 * FMU state: microseconds of an fmi2GetFMUstate + fmi2SetFMUstate round trip (and the
   fmi2FreeFMUstate of the copy) of the plant FMU, ``state_roundtrip_us``;
 * ``--reproduce``: wall time of ``flexarm reproduce`` in a fresh process;
+* ``--sweep-spec SPEC``: wall time of ``flexarm sweep SPEC`` with 2 workers in a fresh process (e.g.
+  the 60-run stability map, ``examples/sweeps/stability_map.toml``);
 * ``--long``: the long runs of `long_runs` (minutes).
 
 A figure that cannot be measured in this installation (no monolithic engine, no ``reproduce``

@@ -1,6 +1,7 @@
 """Where the stepping time of a co-simulation goes: cProfile of one run, split into each FMU's
-doStep, the fmpy and binary layer around it, get/set, writing results and the master loop itself
-(`profile_step`)."""
+doStep in Python, the doSteps that the FMUs' loaders serve in C (the fast path, invisible to
+cProfile) with fmpy's layer around every doStep, get/set, writing results and the master loop
+itself (`profile_step`)."""
 from __future__ import annotations
 
 import cProfile
@@ -56,8 +57,8 @@ def profile_step(scenario: Scenario, fmus, work_dir: Path) -> Dict[str, Any]:
     results = cumulative_time(stats, "orchestration/engines/runner.py", "row")
     loop = cumulative_time(stats, loop_file, "_run")
     total = cumulative_time(stats, loop_file, "simulate")
-    parts = {f"{instance} doStep": seconds for instance, seconds in sorted(fmu_steps.items())}
-    parts["fmpy and FMU binary layer of doStep"] = do_step - sum(fmu_steps.values())
+    parts = {f"{instance} doStep in Python": fmu_steps.get(instance, 0.0) for instance in sorted(instance_of.values())}
+    parts["doStep in the loaders' fast path (C) and fmpy's layer"] = do_step - sum(fmu_steps.values())
     parts["get/set, output getters included"] = get_set
     parts["results (CSV, metrics)"] = results
     parts["master loop itself"] = loop - do_step - get_set - results

@@ -45,9 +45,10 @@ QUICK = Settings(stop_time=0.004, diverging_stop_time=0.1, overhead_steps=200, o
                  implicit_time=0.002, profile_time=0.004, rhs_seconds=0.02, repeats=1, mono_start_time=0.2)
 
 #: The reference scenario runs its whole stop time; the other diverges early (case 1 with the tip output).
-#: Both with the default master; the overhead and profile runs follow the Gauss-Seidel master.
-REFERENCE = make_scenario(1, "proposed", 0.0)
-DIVERGING = make_scenario(1, "proposed", 1.0)
+#: Both with the Gauss-Seidel master, the explicit master that the speed figures are stated for (the
+#: implicit master is timed against it by `implicit_cost`).
+REFERENCE = make_scenario(1, "proposed", 0.0, master=GAUSS_SEIDEL)
+DIVERGING = make_scenario(1, "proposed", 1.0, master=GAUSS_SEIDEL)
 SCENARIOS = (REFERENCE, DIVERGING)
 STOP_TIME_FACTORS = (1, 2, 4)
 STEP_FACTORS = (2.0, 1.0, 0.5)
@@ -55,6 +56,8 @@ STEP_FACTORS = (2.0, 1.0, 0.5)
 #: name: the bench runs the command in a fresh process and imports neither).
 REPRODUCE_MODULE = "flexarm.orchestration.studies.reproduce"
 COMMAND_MODULE = "flexarm.orchestration.cli"
+#: Workers of the timed sweep (``--sweep-spec``): the two CPUs the speed figures are stated for.
+SWEEP_WORKERS = 2
 
 
 def engine_runs(engine: str, settings: Settings, fmus, work_dir: Path, missing: List[str]) -> List[Dict[str, Any]]:
@@ -110,23 +113,38 @@ def rhs_costs(seconds: float, repeats: int) -> Dict[str, float]:
     return costs
 
 
+def _time_command(arguments: List[str], label: str, missing: List[str]) -> Optional[float]:
+    """Wall seconds of ``flexarm ARGUMENTS`` in a fresh process, or None (the reason, under `label`, in
+    `missing`)."""
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", COMMAND_MODULE, *arguments], capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or ["no message"])[-1]
+        missing.append(f"{label}: exit status {done.returncode}: {last}")
+        return None
+    return seconds
+
+
 def time_reproduce(fmu_dir: Optional[Path], work_dir: Path, missing: List[str]) -> Optional[float]:
     """Wall seconds of ``flexarm reproduce`` in a fresh process, or None (with the reason in `missing`)."""
     import importlib.util
     if importlib.util.find_spec(REPRODUCE_MODULE) is None:
         missing.append("reproduce: the reproduce command is not part of this installation")
         return None
-    command = [sys.executable, "-m", COMMAND_MODULE, "reproduce", "--quiet", "--out", str(work_dir / "reproduce")]
-    if fmu_dir is not None:
-        command += ["--fmus", str(fmu_dir)]
-    t0 = time.perf_counter()
-    done = subprocess.run(command, capture_output=True, text=True)
-    seconds = time.perf_counter() - t0
-    if done.returncode != 0:
-        last = (done.stderr.strip().splitlines() or ["no message"])[-1]
-        missing.append(f"reproduce: exit status {done.returncode}: {last}")
+    fmus = ["--fmus", str(fmu_dir)] if fmu_dir is not None else []
+    return _time_command(["reproduce", "--quiet", "--out", str(work_dir / "reproduce"), *fmus], "reproduce", missing)
+
+
+def time_sweep(spec: Path, fmu_dir: Optional[Path], work_dir: Path, missing: List[str]) -> Optional[float]:
+    """Wall seconds of ``flexarm sweep SPEC`` on a local cluster of `SWEEP_WORKERS` workers, in a fresh
+    process, or None (with the reason in `missing`)."""
+    if not spec.is_file():
+        missing.append(f"sweep: no spec {spec}")
         return None
-    return seconds
+    fmus = ["--fmus", str(fmu_dir)] if fmu_dir is not None else []
+    return _time_command(["sweep", str(spec), "--out", str(work_dir / "sweep"), "--workers", str(SWEEP_WORKERS),
+                          *fmus], f"sweep {spec.name}", missing)
 
 
 def _reference(runs: List[Dict[str, Any]]) -> Optional[float]:
@@ -142,7 +160,8 @@ def sweep_throughputs(fmus) -> Dict[str, float]:
 
 
 def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: bool = False, long: bool = False,
-              say: Callable[[str], None] = lambda line: None, sweep: bool = False) -> Dict[str, Any]:
+              say: Callable[[str], None] = lambda line: None, sweep: bool = False,
+              sweep_spec: Optional[Path] = None) -> Dict[str, Any]:
     """Every measurement of the module docstring; the JSON-ready report."""
     fmus = find_fmus(fmu_dir)
     missing: List[str] = []
@@ -155,10 +174,9 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
             say(f"{engine} runs")
             runs[engine] = engine_runs(engine, settings, fmus, work_dir, missing)
         say("master overhead")
-        gauss_seidel = replace(REFERENCE, master=GAUSS_SEIDEL)
-        overhead = {"stand_ins": master_overhead(gauss_seidel, stand_ins, settings.overhead_steps, settings.repeats,
+        overhead = {"stand_ins": master_overhead(REFERENCE, stand_ins, settings.overhead_steps, settings.repeats,
                                                  work_dir),
-                    "project": master_overhead(gauss_seidel, fmus, round(settings.overhead_time / REFERENCE.step),
+                    "project": master_overhead(REFERENCE, fmus, round(settings.overhead_time / REFERENCE.step),
                                                settings.repeats, work_dir)}
         say("implicit master")
         implicit = implicit_cost(replace(REFERENCE, stop_time=settings.implicit_time), fmus, settings.repeats,
@@ -171,8 +189,13 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
         say("FMU state")
         roundtrip = state_roundtrip_us(REFERENCE, fmus, settings.rhs_seconds, settings.repeats)
         say("profile")
-        profile = profile_step(replace(gauss_seidel, stop_time=settings.profile_time), fmus, work_dir)
+        profile = profile_step(replace(REFERENCE, stop_time=settings.profile_time), fmus, work_dir)
+        if reproduce:
+            say("flexarm reproduce")
         reproduce_s = time_reproduce(fmu_dir, work_dir, missing) if reproduce else None
+        if sweep_spec is not None:
+            say(f"flexarm sweep {sweep_spec}")
+        sweep_s = time_sweep(sweep_spec, fmu_dir, work_dir, missing) if sweep_spec is not None else None
     mono, cosim = _reference(runs["monolithic"]), _reference(runs["cosim"])
     report = {
         "machine": machine(),
@@ -195,6 +218,8 @@ def run_bench(settings: Settings, fmu_dir: Optional[Path] = None, reproduce: boo
     }
     if reproduce:
         report["reproduce_s"] = reproduce_s
+    if sweep_spec is not None:
+        report["sweep_spec"] = {"spec": sweep_spec.name, "workers": SWEEP_WORKERS, "wall_s": sweep_s}
     if long:
         report["long_runs"] = long_runs(fmus, say)
     if sweep:

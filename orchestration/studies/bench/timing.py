@@ -23,20 +23,22 @@ from flexarm.orchestration.engines.scenarios import Scenario
 
 
 class TimedSink:
-    """A `master.RowSink` that passes rows on and notes when the first and the last row came."""
+    """A `master.RowSink` that passes rows on and notes when the first and the last row came, in wall
+    time and in the CPU time of the thread that runs the loop."""
 
     def __init__(self, inner):
         self.inner = inner
         self.began = self.last = None
+        self.cpu_began = self.cpu_last = 0.0
         self.rows = 0
 
     def begin(self, columns, constants):
         self.inner.begin(columns, constants)
-        self.began = time.perf_counter()
+        self.began, self.cpu_began = time.perf_counter(), time.thread_time()
 
     def row(self, t, values):
         self.inner.row(t, values)
-        self.last = time.perf_counter()
+        self.last, self.cpu_last = time.perf_counter(), time.thread_time()
         self.rows += 1
 
 
@@ -84,10 +86,13 @@ def time_run(scenario: Scenario, fmus: Dict[str, Path], work_dir: Path) -> Dict[
     total = time.perf_counter() - t0
     simulated = outcome.t_end   # every run starts at t = 0
     stepping = (sink.last - sink.began) if sink.rows else math.nan
-    return {"scenario": scenario.name, "engine": scenario.engine, "stop_time": scenario.stop_time,
+    cpu = (sink.cpu_last - sink.cpu_began) if sink.rows else math.nan
+    return {"scenario": scenario.name, "engine": scenario.engine, "master": scenario.master,
+            "stop_time": scenario.stop_time,
             "step": scenario.step, "status": outcome.status, "t_end": outcome.t_end,
             "macro_steps": outcome.macro_steps, "iteration": outcome.iteration,
             "setup_s": sink.began - t0 if sink.began else math.nan,
             "stepping_s": stepping, "wall_s": total,
             "s_per_sim_s": stepping / simulated if simulated > 0 else math.nan,
+            "cpu_s_per_sim_s": cpu / simulated if simulated > 0 else math.nan,
             "us_per_step": stepping / outcome.macro_steps * 1e6 if outcome.macro_steps else math.nan}

@@ -29,15 +29,19 @@ def _positive(value) -> bool:
 @pytest.fixture(scope="module")
 def quick_bench(fmu_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "bench.json"
+    spec = out.parent / "tiny.toml"
+    spec.write_text('[base]\ncase = 1\ncontroller = "proposed"\nalpha = 0.0\nstop_time = 0.002\n'
+                    '[[grid]]\n"controller.seed" = [1, 2]\n')
     fmus = Path(next(iter(fmu_dir.values()))).parent
     done = subprocess.run([sys.executable, "-m", "flexarm.orchestration.cli", "bench", "--quick", "--fmus", str(fmus),
-                           "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=300)
+                           "--json", str(out), "--sweep-spec", str(spec)], cwd=REPO, capture_output=True, text=True,
+                          timeout=300)
     assert done.returncode == 0, done.stderr
     return json.loads(out.read_text()), done.stdout
 
 
 def test_report_has_every_figure(quick_bench):
-    report, _ = quick_bench
+    report, stdout = quick_bench
     for key in ("mono_s_per_sim_s", "cosim_s_per_sim_s", "cosim_over_mono", "overhead_over_bare_fmpy", "rhs_us",
                 "mono_start_s_per_sim_s", "state_roundtrip_us"):
         assert key in report, key
@@ -58,14 +62,12 @@ def test_report_has_every_figure(quick_bench):
     start = report["mono_start"]
     if start is not None:                       # the monolithic engine over the start, with its profile split
         assert start["status"] == "completed" and start["stop_time"] > report["settings"]["stop_time"]
-        assert _positive(start["s_per_sim_s"])
-        assert all(0 <= seconds <= start["profile"]["stepping_s"] for seconds in list(start["profile"]["parts_s"].values())[:-1])
-    assert _positive(report["state_roundtrip_us"])
-    start = report["mono_start"]
-    if start is not None:                       # the monolithic engine over the start, with its profile split
-        assert start["status"] == "completed" and start["stop_time"] > report["settings"]["stop_time"]
         assert report["mono_start_s_per_sim_s"] == start["s_per_sim_s"] and _positive(start["s_per_sim_s"])
+        assert all(0 <= seconds <= start["profile"]["stepping_s"]
+                   for seconds in list(start["profile"]["parts_s"].values())[:-1])
         assert sum(start["profile"]["parts_s"].values()) == pytest.approx(start["profile"]["stepping_s"])
+    sweep = report["sweep_spec"]                # the tiny sweep of the fixture, timed in its own process
+    assert sweep["workers"] == 2 and _positive(sweep["wall_s"]) and "flexarm sweep tiny.toml" in stdout
     machine = report["machine"]
     assert machine["cpu_count"] >= 1 and machine["python"] and machine["numpy"] and machine["fmpy"]
 
@@ -83,6 +85,9 @@ def test_runs_cover_the_scenarios_and_the_scaling(quick_bench):
     for r in runs:
         assert r["macro_steps"] == round(r["t_end"] / r["step"])
         assert _positive(r["setup_s"]) and _positive(r["s_per_sim_s"]) and _positive(r["us_per_step"])
+        # the loop's thread cannot use more CPU time than the wall time that passed
+        assert 0 < r["cpu_s_per_sim_s"] <= r["s_per_sim_s"] * (1 + 1e-6)
+    assert all(r["master"] == "gauss-seidel" for r in runs)  # the speed figures are stated for Gauss-Seidel
 
 
 def test_overhead_and_profile_are_consistent(quick_bench):
@@ -105,13 +110,14 @@ def test_overhead_and_profile_are_consistent(quick_bench):
     assert profile["status"] == "completed" and profile["simulated_s"] == pytest.approx(QUICK.profile_time)
     assert profile["setup_s"] >= 0             # the stepping loop is a part of the whole simulate call
     parts = profile["parts_s"]
-    assert {"plant doStep", "controller doStep", "trajectory doStep", "master loop itself"} <= set(parts)
+    assert {"plant doStep in Python", "controller doStep in Python", "trajectory doStep in Python",
+            "doStep in the loaders' fast path (C) and fmpy's layer", "master loop itself"} <= set(parts)
     # Each part is a share of the stepping time: none negative (a part counted twice would make the
     # remainders "binary layer" or "master loop itself" negative), none above the whole.
     assert all(0 <= seconds <= profile["stepping_s"] for seconds in parts.values()), parts
-    fmu_steps = sum(seconds for part, seconds in parts.items() if part.endswith(" doStep"))
+    fmu_steps = sum(seconds for part, seconds in parts.items() if part.endswith(" doStep in Python"))
     assert fmu_steps <= profile["stepping_s"]
-    assert "master overhead per step" in stdout and "plant doStep" in stdout
+    assert "master overhead per step" in stdout and "plant doStep in Python" in stdout
 
 
 class _Rows:
