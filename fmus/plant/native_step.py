@@ -7,16 +7,24 @@ with `PlantStep.step` and `PlantStep.commit`; the FMU's loader takes them with t
 `PlantStep.native_step` (see ``fmus/base/fast_path.py``), both running the same C.
 """
 import ctypes
-from typing import TYPE_CHECKING, Optional, Tuple
+from typing import Optional, Protocol, Tuple
 
 import numpy as np
 
+from ..base.storage import RealStorage
 from . import native_library
 from .arm_model import MAX_MODES, ArmModel
 from .integrator import failure_message
 
-if TYPE_CHECKING:
-    from .slave import FlexibleArm
+
+class PlantSettings(Protocol):
+    """What the C step takes from the plant slave (`slave.FlexibleArm`): its buffer and settings."""
+    _storage: RealStorage
+    alpha: float
+    rtol: float
+    atol: float
+    divergence_ratio: float
+    deflection_ratio_limit: float
 
 #: Results of `PlantStep.step` beyond the integrator's (integrator.OK, STEP_UNDERFLOW, NOT_FINITE).
 DIVERGED, STATE_NOT_FINITE, PASSES_LIMIT = 4, 5, 6
@@ -56,7 +64,7 @@ def _declare(lib: ctypes.CDLL) -> None:
 class PlantStep:
     """The C step of `slave` for its current model and integrator (built by `create`)."""
 
-    def __init__(self, lib: ctypes.CDLL, slave: "FlexibleArm", model: ArmModel) -> None:
+    def __init__(self, lib: ctypes.CDLL, slave: PlantSettings, model: ArmModel) -> None:
         _declare(lib)
         self._lib = lib
         storage = slave._storage
@@ -81,7 +89,7 @@ class PlantStep:
         c.length[0], c.length[1] = model.params.l
 
     @classmethod
-    def create(cls, slave: "FlexibleArm", model: ArmModel) -> Optional["PlantStep"]:
+    def create(cls, slave: PlantSettings, model: ArmModel) -> Optional["PlantStep"]:
         """The C step, or None without the plant's library (the slave then steps in Python)."""
         lib = native_library.library()
         return None if lib is None else cls(lib, slave, model)

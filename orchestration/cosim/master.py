@@ -26,7 +26,9 @@ Hot path: all outputs of all instances live in one ctypes array (the output row,
 row), each instance fills its slice with one fmi2GetReal and takes its inputs with one
 fmi2SetReal (two for an instance fed from both sides of it in the order, when resolving a
 communication point) from a ctypes buffer filled by index; nothing is looked up by name while
-stepping.
+stepping. The Gauss-Seidel steps between two output rows run in C (`native_steps`: the same calls
+in the same order, one Python call per row instead of several per step), where the library can be
+compiled; Ctrl-C is then honoured at the next output row.
 
 Ends of a run: ``completed``; ``diverged`` when an instance returns fmi2Discard or an output
 becomes non-finite, also when that output reached another instance's inputs first and was refused
@@ -49,6 +51,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Discard, fmi2False, fmi2True
 
 from flexarm.orchestration.cosim.fmu_unit import FmuCallError, FmuUnit, status_name
+from flexarm.orchestration.cosim.native_steps import NOT_FINITE, GaussSeidelSteps
 from flexarm.orchestration.cosim.system import SystemPlan
 from flexarm.orchestration.errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ConfigurationError
 
@@ -172,6 +175,7 @@ class Port:
             get_real(comp, out_vr, n_out, out_view)
 
         no_earlier_state = fmi2False if rolls_back else fmi2True   # noSetFMUStatePriorToCurrentPoint
+        self.no_earlier_state = no_earlier_state
 
         def step(t, h):
             do_step(comp, t, h, no_earlier_state)
@@ -363,6 +367,23 @@ def _run(ports: List[Port], row, columns: Sequence[str], t0: float, h: float, n_
         if not isfinite(sum(row)):
             return Outcome(DIVERGED, time_label(t0), non_finite_message(row, columns, t0), 0)
         write(time_label(t0), row)
+        native = GaussSeidelSteps.for_ports(ports, row, prev) if gauss_seidel else None
+        if native is not None:
+            # The same steps in C, from one output row to the next (a stop request is seen there).
+            while k < n_steps:
+                done, reason, failed = native.run(t0, h, k, min(every - k % every, n_steps - k))
+                k += done
+                t, t_next = t0 + k * h, t0 + (k + 1) * h
+                if failed is not None:
+                    raise StepFault(ports[failed[0]], failed[1])
+                if reason == NOT_FINITE:
+                    return ended(DIVERGED, non_finite_message(row, columns, t_next))
+                write(time_label(t), row)
+                written = k
+                progress.update(t)
+                if stop.requested and k < n_steps:
+                    return Outcome(INTERRUPTED, time_label(t), f"interrupted by the user at t={time_label(t)} s", k)
+            return Outcome(COMPLETED, time_label(t0 + n_steps * h), "", n_steps)
         for k in range(n_steps):
             t = t0 + k * h
             t_next = t0 + (k + 1) * h
