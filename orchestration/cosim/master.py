@@ -319,7 +319,8 @@ def simulate(plan: SystemPlan, *, master: str, stop_time: float, step: float,
         outcome.constants = constants
     finally:
         problems = [p for unit in units for p in unit.close()]
-    outcome.warnings = [w for unit in units for w in unit.warnings()] + outcome.warnings + problems
+    # a warning an FMU logs again after its state was set back (rollback) is listed once
+    outcome.warnings = list(dict.fromkeys([w for unit in units for w in unit.warnings()] + outcome.warnings + problems))
     return outcome
 
 

@@ -117,6 +117,10 @@ def test_proposed_case_2_does_not_chatter(runs):
     assert abs(implicit - monolithic) < 0.2 * monolithic
     assert explicit > 20 * implicit
     assert max(alpha05.error()) < 5e-3          # measured 1.4e-3 / 1.6e-4 rad
+    # the plant warns once when link 1 leaves the small-deflection range; stepped again after a
+    # rollback it warns again, and the run lists the warning once
+    warnings = alpha05()[0]["warnings"]
+    assert len([w for w in warnings if "deflection_ratio_limit" in w]) == 1
 
 
 def test_lewis_case_1_diverges_when_the_monolithic_run_does(runs):

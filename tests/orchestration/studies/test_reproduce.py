@@ -49,6 +49,9 @@ def test_reproduce_writes_runs_figures_summary_and_report(fmu_dir, tmp_path, cap
         assert csv.is_file() and csv.read_text().count("\n") >= 2
         assert entry["status"] in ("completed", "diverged")
         assert (entry["status"] == "diverged") == ("divergence" in entry)
+        assert entry["master"] == "implicit" and set(entry["explicit"]) == {"jacobi", "gauss-seidel"}
+        for master, run in entry["explicit"].items():
+            assert run["master"] == master and (out / run["results_csv"]).is_file()
     assert {c["number"] for c in summary["claims"]} == {1, 2, 3, 4, 5}
     # 5 ms cannot show settled behaviour: no asymptotic claim may be called reproduced
     assert all(c["verdict"] != report.REPRODUCED for c in summary["claims"] if c["number"] <= 4)
@@ -58,6 +61,8 @@ def test_reproduce_writes_runs_figures_summary_and_report(fmu_dir, tmp_path, cap
         assert f"| [{name}]({name}/results.csv) |" in text
     for claim in summary["claims"]:
         assert f"### Claim {claim['number']}: {claim['verdict']}" in text
+    assert "## The same runs with the explicit masters" in text
+    assert f"| [{names[2]}]({names[2]}/gauss-seidel/results.csv) | gauss-seidel | diverged |" in text
     assert "claim 1:" in capsys.readouterr().out
 
     # --reuse rebuilds the same summary from the stored runs, and refuses runs of another horizon
