@@ -59,9 +59,10 @@ class SharedBlock(ctypes.Structure):
     ]
 
 
-def loader_path(resources: str, model: str) -> Path:
-    """The FMU's binary (our loader) next to its resources folder, as FMI 2.0 lays an FMU out."""
-    return Path(resources).parent / "binaries" / "linux64" / f"{model}.so"
+def loader_path(resources: str, model: str, platform: str = "linux64") -> Path:
+    """The FMU's binary (our loader) next to its resources folder: binaries/<platform>/<model>.so,
+    `platform` being ``linux64`` in an FMI 2.0 FMU, ``x86_64-linux`` in an FMI 3.0 one."""
+    return Path(resources).parent / "binaries" / platform / f"{model}.so"
 
 
 class FastPath:
@@ -75,7 +76,7 @@ class FastPath:
         self._tables: Tuple[ctypes.Array, ...] = ()
         self._scalars: Sequence[ScalarVariableSpec] = ()
 
-    def attach(self, resources: Optional[str], model: str) -> bool:
+    def attach(self, resources: Optional[str], model: str, platform: str = "linux64") -> bool:
         """Hand the block to the FMU's loader, if this slave is being constructed by it; whether it was.
 
         The loader is found only if it is already loaded (it is, when it constructs the slave);
@@ -84,7 +85,7 @@ class FastPath:
         if os.environ.get("FLEXARM_NO_FAST_PATH") or not resources or not hasattr(os, "RTLD_NOLOAD"):
             return False
         try:
-            library = ctypes.CDLL(str(loader_path(resources, model)), mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+            library = ctypes.CDLL(str(loader_path(resources, model, platform)), mode=os.RTLD_NOLOAD | os.RTLD_NOW)
             attach = getattr(library, ATTACH_FUNCTION)
         except (OSError, AttributeError):
             return False

@@ -41,7 +41,7 @@ import numpy as np
 
 from .lifecycle import STATES
 from .validation import FmuInputError
-from .variables import FMI_TYPES, ScalarVariableSpec
+from .variables import FMI_TYPES, ScalarVariableSpec, declared_shape
 
 MAGIC = b"FLEXARM\0"
 #: Version of the snapshot format; 1 was the JSON format of earlier versions, refused since.
@@ -84,12 +84,12 @@ class StateLayout:
             declared.setdefault(spec.base, (spec.kind, []))[1].append(spec)
         self.n_reals = sum(math.prod(shape) for _, shape in real_layout.values())
         #: the Integer and Boolean variables: (name, kind, shape, number of elements)
-        self.others = [(name, kind, _shape(specs), len(specs)) for name, (kind, specs) in declared.items()
+        self.others = [(name, kind, declared_shape(specs), len(specs)) for name, (kind, specs) in declared.items()
                        if kind is not float]
         self.n_others = sum(size for *_, size in self.others)
         self._others_format = struct.Struct(f"<{self.n_others}q")
         description = repr([sorted(real_layout.items()),
-                            [(name, FMI_TYPES[kind], _shape(specs)) for name, (kind, specs) in declared.items()]])
+                            [(name, FMI_TYPES[kind], declared_shape(specs)) for name, (kind, specs) in declared.items()]])
         self.digest = hashlib.blake2b(self._model_bytes + b"\0" + description.encode(), digest_size=16).digest()
 
     # ---------------------------------------------------------------------------------- writing
@@ -114,13 +114,13 @@ class StateLayout:
         return b"".join([PREFIX.pack(MAGIC, FORMAT_VERSION, checksum), *parts])
 
     # ---------------------------------------------------------------------------------- reading
-    def decode(self, data: bytes) -> Snapshot:
-        """The snapshot in `data`; FmuInputError naming what is wrong with a state that is not one of
-        this model's, of this version, whole and intact."""
+    def decode(self, data: bytes, function: str = "fmi2SetFMUstate") -> Snapshot:
+        """The snapshot in `data`; FmuInputError naming `function` and what is wrong with a state that
+        is not one of this model's, of this version, whole and intact."""
         data = bytes(data)
 
         def refused(why: str) -> FmuInputError:
-            return FmuInputError(f"fmi2SetFMUstate: the state ({len(data)} bytes) {why}")
+            return FmuInputError(f"{function}: the state ({len(data)} bytes) {why}")
 
         if data[:8] != MAGIC:
             raise refused(f"is not a serialized flexarm FMU state of {self.model}")
@@ -167,13 +167,6 @@ class StateLayout:
             position += size
             restored[name] = kind(chunk[0]) if shape == () else np.array(chunk, dtype=_DTYPES[kind]).reshape(shape)
         return restored
-
-
-def _shape(specs: Sequence[ScalarVariableSpec]) -> Tuple[int, ...]:
-    """Shape of a declared variable from its scalar variables (() for a scalar)."""
-    if specs[0].flat is None:
-        return ()
-    return tuple(max(spec.index[axis] for spec in specs) + 1 for axis in range(len(specs[0].index)))
 
 
 def _encode_entry(name: str, value: Any) -> bytes:

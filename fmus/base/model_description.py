@@ -1,4 +1,5 @@
-"""The complete FMI 2.0 modelDescription.xml of a slave (pythonfmu's builder serialises the element).
+"""The complete FMI 2.0 modelDescription.xml of a slave (pythonfmu's builder serialises the element),
+and the parts the FMI 3.0 one (:mod:`.fmi3_model_description`) shares with it.
 
 Unit definitions with base units and degree display units, the scalar variables with their start
 values, the model structure with each output's direct input dependencies, the default experiment,
@@ -6,7 +7,7 @@ the log categories and the generation information. The GUID is derived from the 
 version, variables and structure, so an FMU rebuilt from the same sources keeps it.
 """
 import uuid
-from typing import Any, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Set
 from xml.etree.ElementTree import Element, SubElement, tostring
 
 import numpy as np
@@ -28,31 +29,50 @@ def model_description(model_name: str, description: str, scalars: Sequence[Scala
     value} of the parameters and inputs."""
     variables = _model_variables(scalars, starts)
     structure = _model_structure(scalars)
-    digest_source = model_name + PACKAGE_VERSION + tostring(variables, "unicode") + tostring(structure, "unicode")
     root = Element("fmiModelDescription", dict(
-        fmiVersion="2.0", modelName=model_name, guid="{%s}" % uuid.uuid5(uuid.NAMESPACE_URL, digest_source),
-        description=description, author=AUTHOR, license=LICENSE, version=PACKAGE_VERSION,
-        generationTool=f"flexarm-cosim {PACKAGE_VERSION} (pythonfmu {PYTHONFMU_VERSION})",
-        generationDateAndTime=generation_time(), variableNamingConvention="structured"))
+        fmiVersion="2.0", modelName=model_name, guid="{%s}" % model_token(model_name, variables, structure),
+        **header_attributes(description, f"pythonfmu {PYTHONFMU_VERSION}")))
     SubElement(root, "CoSimulation", dict(
         modelIdentifier=model_name, needsExecutionTool="true",
         canHandleVariableCommunicationStepSize="true", canInterpolateInputs="false",
         canBeInstantiatedOnlyOncePerProcess="false", canNotUseMemoryManagementFunctions="true",
         canGetAndSetFMUstate="true", canSerializeFMUstate="true"))
-    root.append(_unit_definitions(scalars))
+    append_common_parts(root, scalars, log_categories, default_experiment)
+    root.append(variables)
+    root.append(structure)
+    return root
+
+
+def model_token(model_name: str, variables: Element, structure: Element) -> uuid.UUID:
+    """The GUID (FMI 2.0) or instantiation token (FMI 3.0): a digest of name, version, variables
+    and structure."""
+    digest_source = model_name + PACKAGE_VERSION + tostring(variables, "unicode") + tostring(structure, "unicode")
+    return uuid.uuid5(uuid.NAMESPACE_URL, digest_source)
+
+
+def header_attributes(description: str, wrapper: str) -> Dict[str, str]:
+    """The attributes of ``fmiModelDescription`` both versions share; `wrapper` names the Python FMU
+    library the binary comes from."""
+    return dict(description=description, author=AUTHOR, license=LICENSE, version=PACKAGE_VERSION,
+                generationTool=f"flexarm-cosim {PACKAGE_VERSION} ({wrapper})",
+                generationDateAndTime=generation_time(), variableNamingConvention="structured")
+
+
+def append_common_parts(root: Element, scalars: Sequence[ScalarVariableSpec], log_categories: Mapping[str, str],
+                        default_experiment: Optional[Mapping[str, float]], units: Sequence[str] = ()) -> None:
+    """Unit definitions (of the variables' units and `units`), log categories and the default
+    experiment, written alike in both versions."""
+    root.append(_unit_definitions({spec.unit for spec in scalars if spec.unit} | set(units)))
     categories = SubElement(root, "LogCategories")
     for name, text in log_categories.items():
         SubElement(categories, "Category", dict(name=name, description=text))
     if default_experiment:
         SubElement(root, "DefaultExperiment", {_EXPERIMENT_ATTRIBUTES[key]: repr(float(value))
                                                for key, value in default_experiment.items()})
-    root.append(variables)
-    root.append(structure)
-    return root
 
 
-def _format_value(value: Any) -> str:
-    """A start value or bound as FMI 2.0 XML writes it (Booleans as true/false, Reals exactly)."""
+def format_value(value: Any) -> str:
+    """A start value or bound as FMI XML writes it (Booleans as true/false, Reals exactly)."""
     if isinstance(value, (bool, np.bool_)):
         return "true" if value else "false"
     if isinstance(value, (int, np.integer)):
@@ -60,9 +80,9 @@ def _format_value(value: Any) -> str:
     return repr(float(value))
 
 
-def _unit_definitions(scalars: Sequence[ScalarVariableSpec]) -> Element:
+def _unit_definitions(units: Set[str]) -> Element:
     node = Element("UnitDefinitions")
-    for unit in sorted({spec.unit for spec in scalars if spec.unit}):
+    for unit in sorted(units):
         exponents = base_unit_exponents(unit)
         unit_node = SubElement(node, "Unit", dict(name=unit))
         SubElement(unit_node, "BaseUnit", {base: str(power) for base, power in exponents.items()})
@@ -70,6 +90,21 @@ def _unit_definitions(scalars: Sequence[ScalarVariableSpec]) -> Element:
         if shown:
             SubElement(unit_node, "DisplayUnit", dict(name=shown, factor=repr(DEGREES_PER_RADIAN)))
     return node
+
+
+def unit_attributes(spec: ScalarVariableSpec) -> Dict[str, str]:
+    """unit, displayUnit, min and max of a variable (the same attributes in both versions)."""
+    typed = {}
+    if spec.unit:
+        typed["unit"] = spec.unit
+        shown = display_unit(spec.unit)
+        if shown:
+            typed["displayUnit"] = shown
+    if spec.minimum is not None:
+        typed["min"] = format_value(spec.kind(spec.minimum))
+    if spec.maximum is not None:
+        typed["max"] = format_value(spec.kind(spec.maximum))
+    return typed
 
 
 def _model_variables(scalars: Sequence[ScalarVariableSpec], starts: Mapping[int, Any]) -> Element:
@@ -80,18 +115,9 @@ def _model_variables(scalars: Sequence[ScalarVariableSpec], starts: Mapping[int,
         if spec.initial:
             attributes["initial"] = spec.initial
         variable = SubElement(node, "ScalarVariable", attributes)
-        typed = {}
-        if spec.unit:
-            typed["unit"] = spec.unit
-            shown = display_unit(spec.unit)
-            if shown:
-                typed["displayUnit"] = shown
-        if spec.minimum is not None:
-            typed["min"] = _format_value(spec.kind(spec.minimum))
-        if spec.maximum is not None:
-            typed["max"] = _format_value(spec.kind(spec.maximum))
+        typed = unit_attributes(spec)
         if spec.has_start:
-            typed["start"] = _format_value(starts[vr])
+            typed["start"] = format_value(starts[vr])
         SubElement(variable, spec.fmi_type, typed)
     return node
 

@@ -29,7 +29,16 @@ from .about import AUTHOR, LICENSE, PACKAGE_VERSION
 from .access import PlanCache, Reader, WritePlan, read_plan, write_plan
 from .fast_path import FastPath, NativeFunction
 from .fmu_state import StateLayout
-from .lifecycle import INITIALIZATION, INSTANTIATED, STEPPING, TERMINATED, check_experiment, check_step, require_state
+from .lifecycle import (
+    INITIALIZATION,
+    INSTANTIATED,
+    STEPPING,
+    TERMINATED,
+    check_experiment,
+    check_step,
+    function_name,
+    require_state,
+)
 from .model_description import model_description
 from .storage import RealStorage
 from .validation import FmuInputError
@@ -57,6 +66,13 @@ class FlexarmSlave(Fmi2Slave):
 
     description: str = ""
     default_experiment: Optional[Dict[str, float]] = None
+    #: The FMI version whose binary calls this slave (the function names of the messages):
+    #: ``fmi2``, or ``fmi3`` for the FMI 3.0 wrapper (:mod:`.fmi3_slave`).
+    api = "fmi2"
+    #: Whether the binary hands a message to the host's logger as a printf format (FMI 2.0 does).
+    log_is_format = True
+    #: The folder of the FMU's binary under binaries/ (FMI 2.0's name of the platform).
+    binary_platform = "linux64"
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -67,7 +83,7 @@ class FlexarmSlave(Fmi2Slave):
         self._inside_fmu_binary = "logger" in kwargs
         self._fast = FastPath()
         if self._inside_fmu_binary:
-            self._fast.attach(self.resources, type(self).__name__)
+            self._fast.attach(self.resources, type(self).__name__, self.binary_platform)
         self._storage = RealStorage()
         self._scalars: List[ScalarVariableSpec] = []
         self._state_layout: Optional[StateLayout] = None
@@ -214,9 +230,13 @@ class FlexarmSlave(Fmi2Slave):
             debug: Any = None) -> None:
         """Queue a message for the host; inside the FMU binary, ``%`` is escaped because the binary hands
         the text to the host's printf-style logger as the format string."""
-        if self._inside_fmu_binary:
+        if self._inside_fmu_binary and self.log_is_format:
             msg = msg.replace("%", "%%")
         super().log(msg, status, category)
+
+    def fmi_function(self, name: str) -> str:
+        """The name of FMI function `name` (FMI 2.0 name without prefix) in the host's FMI version."""
+        return function_name(self.api, name)
 
     def reject(self, msg: str) -> NoReturn:
         """Raise FmuInputError(msg); the FMI entry point it passes logs `msg` at fmi2Error status."""
@@ -243,23 +263,26 @@ class FlexarmSlave(Fmi2Slave):
     # ------------------------------------------------------------------ FMI state machine
     def setup_experiment(self, start_time: float, stop_time: Optional[float] = None,
                          tolerance: Optional[float] = None) -> None:
-        def call() -> None:
-            require_state("fmi2SetupExperiment", self.state, INSTANTIATED)
-            check_experiment(start_time, stop_time)
-            self.start_time = self.time = float(start_time)
-            self.stop_time = None if stop_time is None else float(stop_time)
-        return self._contained(call, lambda: None)
+        return self._contained(lambda: self._setup_experiment(start_time, stop_time), lambda: None)
+
+    def _setup_experiment(self, start_time: float, stop_time: Optional[float]) -> None:
+        function = self.fmi_function("SetupExperiment")
+        require_state(function, self.state, INSTANTIATED)
+        check_experiment(start_time, stop_time, function)
+        self.start_time = self.time = float(start_time)
+        self.stop_time = None if stop_time is None else float(stop_time)
 
     def enter_initialization_mode(self) -> None:
-        def call() -> None:
-            require_state("fmi2EnterInitializationMode", self.state, INSTANTIATED)
-            self.state = INITIALIZATION
-            self._initial_values_current = False
-        return self._contained(call, lambda: None)
+        return self._contained(self._enter_initialization_mode, lambda: None)
+
+    def _enter_initialization_mode(self) -> None:
+        require_state(self.fmi_function("EnterInitializationMode"), self.state, INSTANTIATED)
+        self.state = INITIALIZATION
+        self._initial_values_current = False
 
     def exit_initialization_mode(self) -> None:
         def call() -> None:
-            require_state("fmi2ExitInitializationMode", self.state, INITIALIZATION)
+            require_state(self.fmi_function("ExitInitializationMode"), self.state, INITIALIZATION)
             self._compute_initial_values()
             self.state = STEPPING
         return self._contained(call, lambda: None)
@@ -275,8 +298,9 @@ class FlexarmSlave(Fmi2Slave):
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         def call() -> bool:
-            require_state("fmi2DoStep", self.state, STEPPING)
-            check_step(current_time, step_size, self.time)
+            function = self.fmi_function("DoStep")
+            require_state(function, self.state, STEPPING)
+            check_step(current_time, step_size, self.time, function)
             completed = self.advance(float(current_time), float(step_size))
             if not isinstance(completed, (bool, np.bool_)):
                 raise TypeError(f"{type(self).__name__}.advance must return True or False, not {completed!r}")
@@ -290,7 +314,8 @@ class FlexarmSlave(Fmi2Slave):
         fmi2Terminate in state terminated; fmi2Reset leaves that state)."""
         def call() -> None:
             if self.state == TERMINATED:
-                raise FmuInputError("fmi2Terminate is not allowed in state terminated (it was already called)")
+                raise FmuInputError(f"{self.fmi_function('Terminate')} is not allowed in state terminated "
+                                    "(it was already called)")
             self.state = TERMINATED
         return self._contained(call, lambda: None)
 
@@ -311,7 +336,7 @@ class FlexarmSlave(Fmi2Slave):
         """fmi2SetFMUstate: restore a snapshot of `_get_fmu_state` (of this or another instance of the
         same model); a foreign or corrupt state is refused with fmi2Error and changes nothing."""
         def call() -> None:
-            snapshot = self._layout().decode(state)
+            snapshot = self._layout().decode(state, self.fmi_function("SetFMUstate"))
             self._storage.values[:] = snapshot.reals
             for name, value in snapshot.others.items():
                 setattr(self, name, value)
@@ -333,28 +358,32 @@ class FlexarmSlave(Fmi2Slave):
 
     # ------------------------------------------------------------------ get / set (see access)
     def _get(self, vrs: List[int], kind: type) -> List[Any]:
-        def call() -> List[Any]:
-            read = self._readers.get(vrs, kind)
-            if self.state == INITIALIZATION:
-                self._compute_initial_values()
-            return read(self)
-        return self._contained(call, lambda: [kind(0)] * len(vrs))
+        return self._contained(lambda: self._read(vrs, kind), lambda: [kind(0)] * len(vrs))
+
+    def _read(self, vrs: Sequence[int], kind: type) -> List[Any]:
+        """The values of the scalar variables `vrs` of `kind`; FmuInputError for a bad reference."""
+        read = self._readers.get(vrs, kind)
+        if self.state == INITIALIZATION:
+            self._compute_initial_values()
+        return read(self)
 
     def _set(self, vrs: List[int], values: List[Any], kind: type) -> None:
-        """Validate every value first, then assign them all, so a rejected call changes nothing."""
-        def call() -> None:
-            plan = self._writers.get(vrs, kind)
-            if len(values) != len(plan.specs):
-                raise FmuInputError(f"{len(values)} values given for {len(plan.specs)} value references")
-            if plan.specs and self.state == TERMINATED:
-                raise FmuInputError(f"{plan.specs[0].name} cannot be set after fmi2Terminate")
-            if plan.fixed is not None and self.state == STEPPING:
-                raise FmuInputError(f"{plan.fixed.name} is a fixed parameter and cannot be changed after "
-                                    "initialization")
-            plan.check(values)
-            plan.write(self, values)
-            self._initial_values_current = False
-        return self._contained(call, lambda: None)
+        return self._contained(lambda: self._write(vrs, values, kind), lambda: None)
+
+    def _write(self, vrs: Sequence[int], values: Sequence[Any], kind: type) -> None:
+        """Set the scalar variables `vrs` of `kind`: every value is validated first, then all are
+        assigned, so a rejected call (FmuInputError) changes nothing."""
+        plan = self._writers.get(vrs, kind)
+        if len(values) != len(plan.specs):
+            raise FmuInputError(f"{len(values)} values given for {len(plan.specs)} value references")
+        if plan.specs and self.state == TERMINATED:
+            raise FmuInputError(f"{plan.specs[0].name} cannot be set after {self.fmi_function('Terminate')}")
+        if plan.fixed is not None and self.state == STEPPING:
+            raise FmuInputError(f"{plan.fixed.name} is a fixed parameter and cannot be changed after "
+                                "initialization")
+        plan.check(values)
+        plan.write(self, values)
+        self._initial_values_current = False
 
     def get_real(self, vrs: List[int]) -> List[float]:
         return self._get(vrs, float)
@@ -395,7 +424,10 @@ class FlexarmSlave(Fmi2Slave):
     # ------------------------------------------------------------------ modelDescription.xml
     def to_xml(self, model_options: Optional[Dict[str, str]] = None) -> Element:
         """The complete FMI 2.0 modelDescription (see :mod:`.model_description`)."""
-        starts = {vr: read_plan(self._scalars, [vr], spec.kind)(self)[0]
-                  for vr, spec in enumerate(self._scalars) if spec.has_start}
-        return model_description(type(self).__name__, self.description, self._scalars, starts,
+        return model_description(type(self).__name__, self.description, self._scalars, self.start_values(),
                                  self.log_categories, self.default_experiment)
+
+    def start_values(self) -> Dict[int, Any]:
+        """{value reference: current value} of the variables with a start value (parameters, inputs)."""
+        return {vr: read_plan(self._scalars, [vr], spec.kind)(self)[0]
+                for vr, spec in enumerate(self._scalars) if spec.has_start}

@@ -41,6 +41,9 @@ class ScalarVariableSpec:
     depends_on: Tuple[str, ...]
     getter: Optional[Getter]
     flat: Optional[int]
+    #: the declared description, ``{i}``, ``{j}``, ``{k}`` standing for the indices (FMI 3.0
+    #: describes the whole array with it)
+    template: str = ""
 
     @property
     def fmi_type(self) -> str:
@@ -54,6 +57,13 @@ class ScalarVariableSpec:
     @property
     def has_start(self) -> bool:
         return self.causality in ("parameter", "input")
+
+
+def declared_shape(specs: Sequence[ScalarVariableSpec]) -> Tuple[int, ...]:
+    """Shape of a declared variable from its scalar variables (() for a scalar)."""
+    if specs[0].flat is None:
+        return ()
+    return tuple(max(spec.index[axis] for spec in specs) + 1 for axis in range(len(specs[0].index)))
 
 
 def structured_name(base: str, index: Tuple[int, ...]) -> str:
@@ -124,7 +134,8 @@ def declare_scalars(name: str, causality: str, shape: Tuple[int, ...], kind: typ
         spec = ScalarVariableSpec(
             name=structured_name(name, index), base=name, index=index, causality=causality,
             variability=variability, kind=kind, unit=unit, minimum=minimum, maximum=maximum,
-            description=text, depends_on=tuple(depends_on), getter=getter, flat=flat if shape else None)
+            description=text, depends_on=tuple(depends_on), getter=getter, flat=flat if shape else None,
+            template=description)
         if start is not None:
             problem = value_problem(kind, minimum, maximum, initial_values[index])
             if problem:

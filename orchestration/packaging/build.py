@@ -26,7 +26,7 @@ import tempfile
 import warnings
 import zipfile
 from pathlib import Path
-from typing import Dict, Iterator, List, Mapping, Optional, Sequence, Set, Tuple
+from typing import Callable, Dict, Iterator, List, Mapping, Optional, Sequence, Set, Tuple
 
 import pythonfmu
 from pythonfmu.builder import FmuBuilder
@@ -142,16 +142,17 @@ def carried_parts(module: str, extra_modules: Mapping[str, Path] = {}) -> Dict[s
     return files
 
 
-def source_digest(module: str) -> str:
+def source_digest(module: str, wrapper: bytes = b"") -> str:
     """Hash of everything the FMU of `module` is made of: the sources it carries (`carried_parts`),
-    the loader's, this builder, the pythonfmu version and the recorded Python settings."""
+    the loader's, this builder, the pythonfmu version, the recorded Python settings and `wrapper`
+    (what else a builder of another FMI version builds it from)."""
     digest = hashlib.sha256()
     loader = {path.relative_to(FMUS_DIR).as_posix(): path for path in sorted((FMUS_DIR / LOADER_DIR).iterdir())
               if path.is_file()}
     for relative, path in sorted({**carried_parts(module), **loader}.items()):
         digest.update(relative.encode() + b"\0" + path.read_bytes() + b"\0")
     digest.update(Path(__file__).read_bytes())
-    digest.update(pythonfmu.__version__.encode() + python_settings().encode())
+    digest.update(pythonfmu.__version__.encode() + python_settings().encode() + wrapper)
     return digest.hexdigest()
 
 
@@ -162,17 +163,21 @@ def compile_c(what: str, compiler: str, arguments) -> None:
         raise BuildError(f"compiling {what} failed:\n{' '.join(command)}\n{result.stderr}")
 
 
-def compile_loader(work_dir: Path) -> Optional[Path]:
-    """Compile the loader library with the system C compiler; None (with a warning) if there is none."""
+def compile_loader(work_dir: Path, source: Path = LOADER_SOURCE, wrapper: str = "pythonfmu",
+                   error: str = "fmi2Error", includes: Sequence[Path] = ()) -> Optional[Path]:
+    """Compile the loader library `source` (header folders `includes`) with the system C compiler;
+    None (with a warning) if there is none (the FMUs then keep the binary of `wrapper`, which reports
+    input errors as OK, not as `error`)."""
     if not sys.platform.startswith("linux"):
         return None
     compiler = find_c_compiler()
     if compiler is None:
-        warnings.warn("no C compiler found: the FMUs keep pythonfmu's own binary, which C hosts without "
-                      "Python cannot load and which reports input errors as fmi2OK")
+        warnings.warn(f"no C compiler found: the FMUs keep {wrapper}'s own binary, which C hosts without "
+                      f"Python cannot load and which reports input errors as OK, not as {error}")
         return None
-    output = work_dir / "flexarm_loader.so"
-    compile_c("the FMU loader", compiler, [*LOADER_FLAGS, "-o", output, LOADER_SOURCE, *LOADER_LIBS])
+    output = work_dir / f"{source.stem}.so"
+    compile_c("the FMU loader", compiler, [*LOADER_FLAGS, *(f"-I{folder}" for folder in includes), "-o", output,
+                                           source, *LOADER_LIBS])
     return output
 
 
@@ -187,6 +192,17 @@ def _slave_script(model: str, module: str) -> str:
     namespace is freed and the next instantiation crashes. The script therefore adds one reference per
     execution.
     """
+    return (script_head(model, module) +
+            "# pythonfmu's binary releases one reference to this namespace per instantiation: provide it.\n"
+            '_namespace_references = globals().setdefault("_namespace_references", [])\n'
+            "_namespace_references.append(globals())\n\n\n"
+            f"class {model}(_Model):\n"
+            f'    """{model} as packaged in this FMU."""\n')
+
+
+def script_head(model: str, module: str) -> str:
+    """The start of an FMU's slave script: docstring, a fresh import of the FMU's package if a copy
+    imported before was removed, and the model class imported as ``_Model``."""
     package = package_name(model)
     package_module = package + module[len(FMUS_PACKAGE):]
     return (f'"""FMU entry point of {model}."""\n'
@@ -198,12 +214,7 @@ def _slave_script(model: str, module: str) -> str:
             "if _loaded is not None and not all(os.path.isdir(p) for p in _loaded.__path__):\n"
             f'    for _name in [n for n in sys.modules if n == "{package}" or n.startswith("{package}.")]:\n'
             "        del sys.modules[_name]\n\n"
-            f"from {package_module} import {model} as _Model\n\n"
-            "# pythonfmu's binary releases one reference to this namespace per instantiation: provide it.\n"
-            '_namespace_references = globals().setdefault("_namespace_references", [])\n'
-            "_namespace_references.append(globals())\n\n\n"
-            f"class {model}(_Model):\n"
-            f'    """{model} as packaged in this FMU."""\n')
+            f"from {package_module} import {model} as _Model\n\n")
 
 
 def _module_file(package_dir: Path, module: str) -> Path:
@@ -211,7 +222,7 @@ def _module_file(package_dir: Path, module: str) -> Path:
     return package_dir / relative.with_suffix(".py")
 
 
-def _forget_modules(*prefixes: str) -> None:
+def forget_modules(*prefixes: str) -> None:
     """Drop modules imported from the temporary build directory, so a later build imports afresh."""
     for name in [n for n in sys.modules if any(n == p or n.startswith(p + ".") for p in prefixes)]:
         del sys.modules[name]
@@ -235,6 +246,12 @@ def _finish_archive(raw: Path, target: Path, model: str, loader: Optional[Path])
     if loader is not None:
         entries[f"binaries/linux64/{INNER_BINARY}"] = entries.pop(native)
         entries[native] = loader.read_bytes()
+    write_archive(target, entries)
+
+
+def write_archive(target: Path, entries: Mapping[str, bytes]) -> None:
+    """Write the FMU `target` from {name: contents}: sorted entries, fixed timestamps, binaries
+    executable; written aside first, so an interrupted build leaves no partial FMU."""
     partial = target.with_name(f".{target.name}.partial")
     with zipfile.ZipFile(partial, "w") as archive:
         for name in sorted(entries):
@@ -253,14 +270,7 @@ def build_fmu(model: str, module: str, out_dir: Path, loader: Optional[Path],
     package = package_name(model)
     with tempfile.TemporaryDirectory(prefix="flexarm_build_") as work:
         work_dir = Path(work)
-        package_dir = work_dir / package
-        for relative, source in {**carried_parts(module, extra_modules), **extra_modules}.items():
-            (package_dir / relative).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(source, package_dir / relative)
-        if not _module_file(package_dir, module).is_file():
-            raise BuildError(f"{model}: module {module} does not exist")
-        _add_plant_library(package_dir, module)
-        _add_controller_library(package_dir, module)
+        package_dir = copy_package(work_dir, model, module, extra_modules)
         script = work_dir / f"flexarm_{model}_slave.py"
         script.write_text(_slave_script(model, module))
         raw = work_dir / "raw" / f"{model}.fmu"
@@ -269,10 +279,24 @@ def build_fmu(model: str, module: str, out_dir: Path, loader: Optional[Path],
         finally:
             if str(work_dir) in sys.path:
                 sys.path.remove(str(work_dir))
-            _forget_modules(package, script.stem)
+            forget_modules(package, script.stem)
         target = out_dir / f"{model}.fmu"
         _finish_archive(raw, target, model, loader)
     return target
+
+
+def copy_package(work_dir: Path, model: str, module: str, extra_modules: Mapping[str, Path] = {}) -> Path:
+    """The FMU's copy of the ``fmus`` package (what `model` carries, see `carried_parts`, and its
+    compiled native libraries) in `work_dir`; BuildError if `module` does not exist."""
+    package_dir = work_dir / package_name(model)
+    for relative, source in {**carried_parts(module, extra_modules), **extra_modules}.items():
+        (package_dir / relative).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(source, package_dir / relative)
+    if not _module_file(package_dir, module).is_file():
+        raise BuildError(f"{model}: module {module} does not exist")
+    _add_plant_library(package_dir, module)
+    _add_controller_library(package_dir, module)
+    return package_dir
 
 
 def _add_plant_library(package_dir: Path, module: str) -> None:
@@ -318,17 +342,23 @@ def build_fmus(out_dir: Path = Path("build/fmus"), force: bool = False) -> Dict[
     Unless `force`, an FMU already built from identical sources (see `source_digest`) is kept.
     Returns {model name: FMU path}; raises BuildError when a compiler or pythonfmu step fails.
     """
-    out_dir = Path(out_dir)
-    digests = {model: source_digest(module) for model, module in FMU_REGISTRY}
+    return build_registry(Path(out_dir), force, compile_loader, build_fmu)
+
+
+def build_registry(out_dir: Path, force: bool, compile_: Callable[[Path], Optional[Path]],
+                   build_one: Callable[[str, str, Path, Optional[Path]], Path], wrapper: bytes = b"") -> Dict[str, Path]:
+    """Build the stale FMUs of `FMU_REGISTRY` into `out_dir` with `build_one(model, module, out_dir,
+    loader)`, the loader compiled by `compile_(work_dir)`; `wrapper` as for `source_digest`."""
+    digests = {model: source_digest(module, wrapper) for model, module in FMU_REGISTRY}
     built = {} if force else _read_stamp(out_dir)
     stale = [(model, module) for model, module in FMU_REGISTRY
              if built.get(model) != digests[model] or not (out_dir / f"{model}.fmu").is_file()]
     if stale:
         out_dir.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(prefix="flexarm_loader_") as work:
-            loader = compile_loader(Path(work))
+            loader = compile_(Path(work))
             for model, module in stale:
-                build_fmu(model, module, out_dir, loader)
+                build_one(model, module, out_dir, loader)
                 built[model] = digests[model]
                 (out_dir / STAMP).write_text(json.dumps(built, indent=1, sort_keys=True) + "\n")
     return {model: out_dir / f"{model}.fmu" for model, _ in FMU_REGISTRY}

@@ -1,0 +1,30 @@
+/*
+ * flexarm_shared.h - the block a Python slave shares with its FMU's loader (fmus/base/fast_path.py,
+ * SharedBlock, is the same struct; FLEXARM_SHARED_VERSION its layout's version). The FMI 2.0 loader
+ * (flexarm_loader.c, whose header comment describes the fast path) serves calls from it; the FMI 3.0
+ * loader (flexarm_loader3.c) writes the start time into it.
+ */
+#ifndef FLEXARM_SHARED_H
+#define FLEXARM_SHARED_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define FLEXARM_SHARED_VERSION 1
+
+typedef struct {
+    uint32_t version;             /* FLEXARM_SHARED_VERSION */
+    int32_t stepping;             /* nonzero while the slave is in Step Mode and the tables below exist */
+    double time;                  /* the slave's time (its only copy) */
+    double time_rtol, time_atol;  /* a step's communication point must be within these of `time` */
+    size_t n_vr;                  /* FMI 2.0 value references 0 .. n_vr - 1 */
+    double *const *real;          /* per value reference: address of its Real value in the slave's buffer */
+    const uint8_t *role;          /* per value reference: role (0: not served) */
+    const double *low, *high;     /* per value reference: the bounds of a value set (+-inf when none) */
+    int (*step)(void *context, double h); /* the whole step, 0 when taken; NULL: Python steps */
+    void *step_context;
+    int (*refresh)(void *context); /* brings the computed outputs up to date, 0 on success */
+    void *refresh_context;
+} flexarm_shared;
+
+#endif
