@@ -13,12 +13,13 @@ from pathlib import Path
 import pytest
 from pythonfmu.builder import FmuBuilder
 
+from flexarm.orchestration.packaging import fmi3_build
 from flexarm.orchestration.packaging.build import build_fmu, build_fmus, compile_loader
 from flexarm.orchestration.packaging.stand_ins import build_stand_ins
 
 TESTS_DIR = Path(__file__).resolve().parent
 #: Fixtures that build FMUs: a test using one of them is in the needs_fmus tier.
-FMU_FIXTURES = {"fmu_dir", "demo_fmu", "failing_fmus", "loop_fmus"}
+FMU_FIXTURES = {"fmu_dir", "fmu3_dir", "demo_fmu", "failing_fmus", "loop_fmus"}
 #: Fixtures that start a Dask cluster (tests/orchestration/studies/test_sweep.py): the dask tier.
 DASK_FIXTURES = {"client", "compared_sweep"}
 
@@ -39,12 +40,19 @@ def _fmu_builds_only_in_the_fmu_tier(request, monkeypatch):
         def refuse(*args, **kwargs):
             raise AssertionError(f"{request.node.nodeid} builds an FMU: mark it needs_fmus")
         monkeypatch.setattr(FmuBuilder, "build_FMU", refuse)
+        monkeypatch.setattr(fmi3_build, "build_fmu3", refuse)
 
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory) -> dict:
     """{model name: path} of every FMU of the project, freshly built."""
     return build_fmus(tmp_path_factory.mktemp("fmus"))
+
+
+@pytest.fixture(scope="session")
+def fmu3_dir(tmp_path_factory) -> dict:
+    """{model name: path} of every FMU of the project as an FMI 3.0 FMU, freshly built."""
+    return fmi3_build.build_fmus3(tmp_path_factory.mktemp("fmus3"))
 
 
 @pytest.fixture(scope="session")

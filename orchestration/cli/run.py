@@ -60,7 +60,10 @@ def add_subcommand(commands) -> argparse.ArgumentParser:
                      help="start value of a parameter, e.g. plant.m_p=0.02 (repeatable)")
     run.add_argument("--record", action="append", default=[], metavar="NAME",
                      help="also record instance.variable, e.g. plant.tip_x or plant.delta (repeatable)")
-    run.add_argument("--fmus", type=Path, help="directory of <model>.fmu files to use instead of building them")
+    run.add_argument("--fmus", type=Path, help="directory of <model>.fmu files (FMI 2.0 or 3.0, mixed as they "
+                     "come) to use instead of building them")
+    run.add_argument("--fmi-version", choices=("2", "3"), default="2",
+                     help="FMI version of the project's FMUs built and run when --fmus is not given (default 2)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--out", type=Path, required=True, help="output directory")
 
@@ -99,7 +102,7 @@ def _run_case(args):
                              engine=args.engine, overrides=_overrides(args.overrides), record=tuple(args.record),
                              step_tolerance=args.step_control,
                              **{name: value for name, value in given.items() if value is not None})
-    return scenario.name, run_scenario(scenario, args.out, fmus=find_fmus(args.fmus), quiet=args.quiet)
+    return scenario.name, run_scenario(scenario, args.out, fmus=find_fmus(args.fmus, args.fmi_version), quiet=args.quiet)
 
 
 def _run_package(args):

@@ -11,11 +11,13 @@ from typing import Dict, Optional, Set
 from fmpy import read_model_description
 from fmpy.model_description import ModelDescription, ModelVariable
 
+from flexarm.orchestration.cosim.fmi3_elements import element_view
 from flexarm.orchestration.errors import ConfigurationError
 
 
 def read_description(instance: str, path: Path) -> ModelDescription:
-    """Read and check one FMU's model description; every failure is one ConfigurationError line."""
+    """Read and check one FMU's model description (FMI 2.0, or FMI 3.0 split into elements:
+    `fmi3_elements.element_view`); every failure is one ConfigurationError line."""
     path = Path(path)
     if not path.is_file():
         raise ConfigurationError(f"FMU file of instance '{instance}' not found: {path}")
@@ -30,11 +32,11 @@ def read_description(instance: str, path: Path) -> ModelDescription:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ConfigurationError(f"{path} (instance '{instance}') has an invalid modelDescription.xml: "
                                  f"{first}") from None
-    if not str(md.fmiVersion).startswith("2."):
-        raise ConfigurationError(f"{path} (instance '{instance}') is FMI {md.fmiVersion}; FMI 2.0 is needed")
+    if not str(md.fmiVersion).startswith(("2.", "3.")):
+        raise ConfigurationError(f"{path} (instance '{instance}') is FMI {md.fmiVersion}; FMI 2.0 or 3.0 is needed")
     if md.coSimulation is None:
         raise ConfigurationError(f"{path} (instance '{instance}') does not support co-simulation")
-    return md
+    return element_view(md) if str(md.fmiVersion).startswith("3.") else md
 
 
 def variable_unit(variable: ModelVariable) -> Optional[str]:

@@ -54,12 +54,16 @@ class FmuCallError(Exception):
         self.log_lines = unit.quoted_log()
         when = "" if time is None else f" at t={time:.12g} s"
         log = f"; FMU log: {' | '.join(self.log_lines)}" if self.log_lines else "; the FMU logged nothing"
-        super().__init__(f"{self.instance} returned fmi2{status_name(status).capitalize()} "
+        super().__init__(f"{self.instance} returned {unit.api}{status_name(status).capitalize()} "
                          f"from {function}{when}{log}")
 
 
 class FmuUnit:
-    """One instance of an FMU file: its model description, binary and log."""
+    """One instance of an FMI 2.0 FMU file: its model description, binary and log (FMI 3.0:
+    `fmu3_unit.Fmu3Unit`; `fmu3_unit.make_unit` picks the class)."""
+
+    #: prefix of the FMI functions and statuses of the messages
+    api = "fmi2"
 
     def __init__(self, name: str, path: Path, description: ModelDescription):
         self.name = name

@@ -48,6 +48,7 @@ from typing import AbstractSet, Callable, Dict, Iterator, List, Optional, Protoc
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Discard, fmi2False, fmi2True
 
+from flexarm.orchestration.cosim.fmu3_unit import make_unit
 from flexarm.orchestration.cosim.fmu_unit import FmuCallError, FmuUnit, status_name
 from flexarm.orchestration.cosim.system import SystemPlan
 from flexarm.orchestration.errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ConfigurationError
@@ -267,8 +268,8 @@ def step_failure(fault: StepFault, row, columns: Sequence[str], t: float, t_next
     function, status, unit = fault.error.function, fault.error.status, fault.port.unit
     if not math.isfinite(sum(row)):
         return DIVERGED, (f"{non_finite_message(row, columns, t_next)} ({unit.name} refused it: "
-                          f"fmi2{status_name(status).capitalize()} from {function})")
-    at_start = function == "fmi2DoStep" or (gauss_seidel and function == "fmi2SetReal")
+                          f"{unit.api}{status_name(status).capitalize()} from {function})")
+    at_start = function.endswith("DoStep") or (gauss_seidel and function in ("fmi2SetReal", "fmi3SetFloat64"))
     error = unit.fault(function, status, time_label(t if at_start else t_next))
     return (DIVERGED if status == fmi2Discard else FAILED), str(error)
 
@@ -303,7 +304,7 @@ def simulate(plan: SystemPlan, *, master: str, stop_time: float, step: float,
     if loop is not None:
         loop.check(plan)
     run = _run if loop is None else loop.run
-    units = [FmuUnit(u.name, u.path, u.description) for u in plan.units]
+    units = [make_unit(u.name, u.path, u.description) for u in plan.units]
     try:
         constants = set_up(plan, units, stop_time)
         sink.begin(plan.columns, constants)

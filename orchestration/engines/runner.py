@@ -98,10 +98,14 @@ def monolithic_engine(scenario: Scenario, fmus: Mapping[str, Path], sink, progre
 ENGINES: Dict[str, Callable[..., Outcome]] = dict(zip(ENGINE_NAMES, (cosim_engine, monolithic_engine)))
 
 
-def find_fmus(fmu_dir: Optional[Path]) -> Dict[str, Path]:
-    """The FMU files to run: ``*.fmu`` in `fmu_dir`, or with None the project's FMUs, built into
-    ``build/fmus`` when missing or stale. Returns {model name: path}."""
+def find_fmus(fmu_dir: Optional[Path], fmi_version: str = "2") -> Dict[str, Path]:
+    """The FMU files to run: ``*.fmu`` in `fmu_dir` (FMI 2.0 or 3.0, each read as it is), or with None
+    the project's FMUs of `fmi_version` (``2`` or ``3``), built into ``build/fmus`` (FMI 3.0:
+    ``build/fmus/fmi3``) when missing or stale. Returns {model name: path}."""
     if fmu_dir is None:
+        if fmi_version == "3":
+            from flexarm.orchestration.packaging.fmi3_build import FMI3_FOLDER, build_fmus3
+            return {name: Path(path) for name, path in build_fmus3(DEFAULT_FMU_DIR / FMI3_FOLDER).items()}
         from flexarm.orchestration.packaging.build import ensure_fmus
         return {name: Path(path) for name, path in ensure_fmus(DEFAULT_FMU_DIR).items()}
     fmu_dir = Path(fmu_dir)

@@ -12,7 +12,7 @@ from typing import Any, Callable, Dict, List, Sequence
 from fmpy.fmi2 import fmi2True
 
 from flexarm.orchestration.cosim import master
-from flexarm.orchestration.cosim.fmu_unit import FmuUnit
+from flexarm.orchestration.cosim.fmu3_unit import make_unit
 from flexarm.orchestration.cosim.system import plan_system
 from flexarm.orchestration.engines.scenarios import Scenario
 from flexarm.orchestration.studies.bench.implicit import GAUSS_SEIDEL
