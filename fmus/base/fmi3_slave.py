@@ -30,9 +30,9 @@ from .fmi3_variables import TIME_VR, Fmi3Variable, fmi3_variables
 from .slave import FlexarmSlave
 from .validation import FmuInputError
 
-#: The kind of the variables of each FMI 3.0 type the entry points are called for (None: no
-#: variable of the model has that type).
-_KINDS = {"Float64": float, "Int32": int, "Int64": None, "Boolean": bool, "String": str}
+#: The kind of the values of each FMI 3.0 type the entry points are called for (no variable of the
+#: models is an Int64: those calls are refused by `Fmi3Slave._variable`).
+_KINDS: Dict[str, type] = {"Float64": float, "Int32": int, "Int64": int, "Boolean": bool, "String": str}
 
 
 class Fmi3Slave(FlexarmSlave):
@@ -76,7 +76,7 @@ class Fmi3Slave(FlexarmSlave):
                 else:
                     positions += self._variable(vr, type_name).elements
             return values + (self._read(positions, _KINDS[type_name]) if positions else [])
-        kind = _KINDS[type_name] or int
+        kind = _KINDS[type_name]
         return self._contained(call, lambda: [kind(0)] * sum(self._size(vr) for vr in vrs))
 
     def _fmi3_set(self, vrs: Sequence[int], values: Sequence[Any], type_name: str) -> None:

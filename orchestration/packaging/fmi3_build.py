@@ -93,7 +93,8 @@ def build_fmu3(model: str, module: str, out_dir: Path, loader: Optional[Path]) -
     with tempfile.TemporaryDirectory(prefix="flexarm_build3_") as work:
         work_dir = Path(work)
         package_dir = copy_package(work_dir, model, module)
-        script = work_dir / f"flexarm_{model}_slave.py"
+        # not the FMI 2.0 script's name: both may run in one process, each imports its own
+        script = work_dir / f"flexarm_{model}_fmi3_slave.py"
         script.write_text(fmi3_slave_script(model, module))
         entries = {f"resources/{path.relative_to(work_dir).as_posix()}": path.read_bytes()
                    for path in sorted(package_dir.rglob("*")) if path.is_file() and "__pycache__" not in path.parts}

@@ -23,7 +23,7 @@ def on_instances(scenario: Scenario, fmus, measure: Callable[[List[master.Port]]
     """Instantiate and initialize the scenario's units as the master does, resolve the start point,
     return measure(ports) (ports in the master's visiting order); the units are freed afterwards."""
     plan = plan_system(scenario.system(fmus))
-    units = [FmuUnit(u.name, u.path, u.description) for u in plan.units]
+    units = [make_unit(u.name, u.path, u.description) for u in plan.units]
     try:
         master.set_up(plan, units, scenario.stop_time)
         row = (ctypes.c_double * len(plan.columns))()
