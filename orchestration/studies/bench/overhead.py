@@ -12,7 +12,7 @@ from typing import Any, Callable, Dict, List, Sequence
 from fmpy.fmi2 import fmi2True
 
 from flexarm.orchestration.cosim import master
-from flexarm.orchestration.cosim.fmu_unit import FmuUnit
+from flexarm.orchestration.cosim.fmu3_unit import make_unit
 from flexarm.orchestration.cosim.system import plan_system
 from flexarm.orchestration.engines.scenarios import Scenario
 from flexarm.orchestration.studies.bench.implicit import GAUSS_SEIDEL
@@ -23,7 +23,7 @@ def on_instances(scenario: Scenario, fmus, measure: Callable[[List[master.Port]]
     """Instantiate and initialize the scenario's units as the master does, resolve the start point,
     return measure(ports) (ports in the master's visiting order); the units are freed afterwards."""
     plan = plan_system(scenario.system(fmus))
-    units = [FmuUnit(u.name, u.path, u.description) for u in plan.units]
+    units = [make_unit(u.name, u.path, u.description) for u in plan.units]
     try:
         master.set_up(plan, units, scenario.stop_time)
         row = (ctypes.c_double * len(plan.columns))()
