@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import Optional, Sequence, Tuple
 
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
 
 from flexarm.fmus import c_compiler
 
@@ -83,7 +82,7 @@ class GaussSeidelSteps:
     def for_ports(cls, ports: Sequence, row, previous) -> Optional["GaussSeidelSteps"]:
         """The C loop for `ports`, or None without the library or with an instance that is not FMI 2.0."""
         lib = library()
-        if lib is None or not all(isinstance(port.unit.slave, FMU2Slave) for port in ports):
+        if lib is None or not all(port.unit.api == "fmi2" for port in ports):
             return None
         return cls(lib, ports, row, previous)
 
