@@ -11,7 +11,7 @@ from typing import Dict, Optional, Set
 from fmpy import read_model_description
 from fmpy.model_description import ModelDescription, ModelVariable
 
-from flexarm.orchestration.errors import ConfigurationError
+from ..errors import ConfigurationError
 
 
 def read_description(instance: str, path: Path) -> ModelDescription:

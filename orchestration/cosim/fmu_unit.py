@@ -19,7 +19,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Warning
 from fmpy.model_description import ModelDescription, ModelVariable
 
-from flexarm.orchestration.cosim.fmu_log_callbacks import InstanceCallbacks
+from .fmu_log_callbacks import InstanceCallbacks
 
 STATUS_NAMES = ("ok", "warning", "discard", "error", "fatal", "pending")
 
@@ -114,8 +114,9 @@ class FmuUnit:
             self.call(f"fmi2Set{variable.type} of {variable.name}", setters[variable.type],
                       [variable.valueReference], [value])
 
-    def initialize(self, start_time: float, stop_time: float) -> None:
-        """fmi2SetupExperiment, fmi2EnterInitializationMode, fmi2ExitInitializationMode."""
+    def initialize(self, start_time: float, stop_time: Optional[float]) -> None:
+        """fmi2SetupExperiment (stop_time None: no stop time), fmi2EnterInitializationMode,
+        fmi2ExitInitializationMode."""
         self.call("fmi2SetupExperiment", self.slave.setupExperiment, startTime=start_time, stopTime=stop_time)
         self.call("fmi2EnterInitializationMode", self.slave.enterInitializationMode)
         self.call("fmi2ExitInitializationMode", self.slave.exitInitializationMode)

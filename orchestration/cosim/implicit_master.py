@@ -61,22 +61,23 @@ from typing import ClassVar, Dict, List, Optional, Sequence
 import numpy as np
 from fmpy.fmi1 import FMICallException
 
-from flexarm.orchestration.cosim.fmu_unit import FmuCallError
-from flexarm.orchestration.cosim.interface_solver import InterfaceSolver, Predictor
-from flexarm.orchestration.cosim.master import (
+from ..errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ConfigurationError
+from .fmu_unit import FmuCallError
+from .interface_solver import InterfaceSolver, Predictor
+from .master import (
     Outcome,
     Port,
     RowSink,
+    StepEnded,
     StepFault,
     StopRequest,
+    begin_point,
     non_finite_message,
-    resolve,
     step_failure,
     time_label,
 )
-from flexarm.orchestration.cosim.system import SystemPlan
-from flexarm.orchestration.cosim.torn_inputs import plan_wiring, torn_inputs
-from flexarm.orchestration.errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ConfigurationError
+from .system import SystemPlan
+from .torn_inputs import plan_wiring, torn_inputs
 
 IMPLICIT = "implicit"
 DEFAULT_RTOL = 1e-3
@@ -113,7 +114,11 @@ class ImplicitCoupling:
 
     def run(self, ports: List[Port], row, columns: Sequence[str], t0: float, h: float, n_steps: int,
             every: int, gauss_seidel: bool, sink: RowSink, progress, stop: StopRequest) -> Outcome:
-        return _ImplicitRun(self, ports, row, columns, t0, h).run(n_steps, every, sink, progress, stop)
+        return self.stepwise(ports, row, columns, t0, h).run(n_steps, every, sink, progress, stop)
+
+    def stepwise(self, ports: List[Port], row, columns: Sequence[str], t0: float, h: float) -> "_ImplicitRun":
+        """A run to be stepped by its caller (`_ImplicitRun.take_step`), the nominal step `h`."""
+        return _ImplicitRun(self, ports, row, columns, t0, h)
 
 
 class _Diverged(Exception):
@@ -169,6 +174,7 @@ class _ImplicitRun:
     def __init__(self, coupling: ImplicitCoupling, ports: List[Port], row, columns: Sequence[str], t0: float,
                  h: float):
         self.coupling, self.ports, self.row, self.columns, self.t0, self.h = coupling, ports, row, columns, t0, h
+        self.step_size = h          # of the step being taken
         self.view = np.ctypeslib.as_array(row)
         self.torn = torn = torn_inputs([([j for _, j in p.feeds], range(p.offset, p.offset + p.n_out))
                                         for p in ports])
@@ -212,14 +218,12 @@ class _ImplicitRun:
             return self._outcome(status, t0 + k * h, message, k)
 
         try:
-            resolve(self.ports)
-            if not math.isfinite(sum(row)):
-                return self._outcome(DIVERGED, t0, non_finite_message(row, self.columns, t0), 0)
+            begin_point(self.ports, row, self.columns, t0)
             write(time_label(t0), row)
             for k in range(n_steps):
                 t, t_next = t0 + k * h, t0 + (k + 1) * h
                 ctypes.memmove(self.prev, row, self.nbytes)
-                self._step(t, t_next)
+                self.take_step(t, h, t_next)
                 if (k + 1) % every == 0 or k + 1 == n_steps or stop.requested:
                     write(time_label(t_next), row)
                     written = k + 1
@@ -228,20 +232,28 @@ class _ImplicitRun:
                         return self._outcome(INTERRUPTED, t_next,
                                              f"interrupted by the user at t={time_label(t_next)} s", k + 1)
             return self._outcome(COMPLETED, t0 + n_steps * h, "", n_steps)
-        except _Diverged as diverged:
-            return ended(DIVERGED, str(diverged))
-        except StepFault as fault:
-            return ended(*step_failure(fault, row, self.columns, t, t_next, True))
-        except FmuCallError as error:       # saving or restoring a state failed
-            return ended(FAILED, str(error))
+        except StepEnded as end:
+            return ended(end.status, end.message)
         except KeyboardInterrupt:           # no handler installed (not the main thread)
             return self._outcome(INTERRUPTED, t0 + written * h, "interrupted by the user", written)
         finally:
             progress.close()
 
-    def _step(self, t: float, t_next: float) -> None:
-        """Advance every instance from t to t_next with consistent interface values (module docstring)."""
+    def take_step(self, t: float, h: float, t_next: float) -> None:
+        """One communication step from t by h (to t_next); StepEnded when it ends the run."""
+        try:
+            self._step(t, h, t_next)
+        except _Diverged as diverged:
+            raise StepEnded(DIVERGED, str(diverged)) from None
+        except StepFault as fault:
+            raise StepEnded(*step_failure(fault, self.row, self.columns, t, t_next, True)) from None
+        except FmuCallError as error:       # saving or restoring a state failed
+            raise StepEnded(FAILED, str(error)) from None
+
+    def _step(self, t: float, h: float, t_next: float) -> None:
+        """Advance every instance from t by h to t_next with consistent interface values (module docstring)."""
         torn, solver = self.torn, self.solver
+        self.step_size = h
         self.states = {i: self.ports[i].unit.save_state(t) for i in torn.looped}
         try:
             U, predicted_widths = self.predictor.predict(self.view[self.interface])
@@ -295,7 +307,7 @@ class _ImplicitRun:
                 port.unit.restore_state(self.states[i], t)
             try:
                 port.push()
-                port.step(t, self.h)
+                port.step(t, self.step_size)
                 port.fetch()
             except FMICallException as e:
                 raise StepFault(port, e) from None
@@ -378,6 +390,28 @@ class _ImplicitRun:
         self.view[self.interface] = U
         self.predictor.accept(consistent)
         self.switching_steps += bool(self.solver.switching.any())
+
+    # -- state between steps ---------------------------------------------------------------------------
+    def state(self) -> Dict[str, np.ndarray]:
+        """What the next step depends on besides the FMUs' states and the row, as named float64
+        arrays: the step sensitivities and whether they are due, the followers' drift, the solver's
+        and the predictor's state and the statistics. With `restore`, a caller that sets the FMUs
+        back to an earlier step (a closed-loop FMU's host) steps on exactly as from there."""
+        counts = [self.sweeps, self.sensitivity_sweeps, self.follower_steps, self.refreshes,
+                  self.switching_steps, self.unconverged, self.largest_unconverged, self.sensitivities_due]
+        return {"S": self.S.copy(), "drift": self.drift.copy(), "counts": np.array(counts, float),
+                **{f"solver.{k}": v for k, v in self.solver.state().items()},
+                **{f"predictor.{k}": v for k, v in self.predictor.state().items()}}
+
+    def restore(self, state: Dict[str, np.ndarray]) -> None:
+        """Set back a `state` of this run (between two steps)."""
+        self.S, self.drift = state["S"].copy(), state["drift"].copy()
+        *counts, self.largest_unconverged, due = state["counts"].tolist()
+        (self.sweeps, self.sensitivity_sweeps, self.follower_steps, self.refreshes, self.switching_steps,
+         self.unconverged) = (int(x) for x in counts)
+        self.sensitivities_due = bool(due)
+        for prefix, part in (("solver.", self.solver), ("predictor.", self.predictor)):
+            part.restore({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
 
     # -- statistics ----------------------------------------------------------------------------------
     def _outcome(self, status: str, t_end: float, message: str, steps: int) -> Outcome:

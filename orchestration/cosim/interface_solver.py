@@ -86,6 +86,21 @@ class InterfaceSolver:
     def tolerance(self, U: np.ndarray) -> np.ndarray:
         return self.atol + self.rtol * np.abs(U)
 
+    def state(self) -> Dict[str, np.ndarray]:
+        """What carries over to the next step (dG/dU, the coupling, the switching components, the
+        counts), as float64 arrays; `restore` sets it back."""
+        dG = np.full((self.n, self.n), np.nan) if self.dG is None else self.dG
+        return {"dG": dG.copy(), "dG_known": np.array([self.dG is not None], float),
+                "coupling": self.coupling.copy(), "switching": self.switching.astype(float),
+                "counts": np.array([self.evaluations, self.jacobians], float)}
+
+    def restore(self, state: Dict[str, np.ndarray]) -> None:
+        self.dG = state["dG"].copy() if state["dG_known"][0] else None
+        self.coupling = state["coupling"].copy()
+        self.switching = state["switching"] != 0.0
+        self.evaluations, self.jacobians = (int(x) for x in state["counts"])
+        self._inverse = (None, np.zeros((0, 0)))      # recomputed from the restored dG/dU
+
     def forget_jacobian(self) -> None:
         """dG/dU is refreshed at the next solve (the master's model changed)."""
         self.dG = None
@@ -379,6 +394,16 @@ class Predictor:
         columns = np.arange(predictions.shape[1])
         return (predictions[self.chosen, columns],
                 PREDICTION_MARGIN * self.errors[self.chosen, columns])
+
+    def state(self) -> Dict[str, np.ndarray]:
+        """The accepted values kept (newest first, one row each), the rules' errors and choices."""
+        return {"history": np.array(self.history, float).reshape(len(self.history), self.errors.shape[1]),
+                "errors": self.errors.copy(), "chosen": self.chosen.astype(float)}
+
+    def restore(self, state: Dict[str, np.ndarray]) -> None:
+        self.history = [row.copy() for row in state["history"]]
+        self.errors = state["errors"].copy()
+        self.chosen = state["chosen"].astype(int)
 
     def accept(self, U: np.ndarray) -> None:
         if self.history:

@@ -48,9 +48,9 @@ from typing import AbstractSet, Callable, Dict, Iterator, List, Optional, Protoc
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Discard, fmi2False, fmi2True
 
-from flexarm.orchestration.cosim.fmu_unit import FmuCallError, FmuUnit, status_name
-from flexarm.orchestration.cosim.system import SystemPlan
-from flexarm.orchestration.errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ConfigurationError
+from ..errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ConfigurationError
+from .fmu_unit import FmuCallError, FmuUnit, status_name
+from .system import SystemPlan
 
 MASTERS = ("jacobi", "gauss-seidel")
 
@@ -273,6 +273,41 @@ def step_failure(fault: StepFault, row, columns: Sequence[str], t: float, t_next
     return (DIVERGED if status == fmi2Discard else FAILED), str(error)
 
 
+class StepEnded(Exception):
+    """A communication step ended the run: `status` (DIVERGED or FAILED) and the message saying why,
+    for a caller that takes the steps one by one (`begin_point`, `checked_step`)."""
+
+    def __init__(self, status: str, message: str):
+        super().__init__(message)
+        self.status, self.message = status, message
+
+
+def begin_point(ports: Sequence[Port], row, columns: Sequence[str], t0: float) -> None:
+    """Resolve the start point t0 in the row; StepEnded if a call fails or an output is not finite."""
+    try:
+        resolve(ports)
+    except StepFault as fault:
+        raise StepEnded(*step_failure(fault, row, columns, t0, t0, False)) from None
+    if not math.isfinite(sum(row)):
+        raise StepEnded(DIVERGED, non_finite_message(row, columns, t0))
+
+
+def checked_step(ports: Sequence[Port], row, columns: Sequence[str],
+                 gauss_seidel: bool) -> Callable[[float, float, float], None]:
+    """`macro_step` for a caller that takes the steps one by one: ``step(t, h, t_next)`` raises
+    StepEnded when the step fails or leaves an output non-finite (the run's end, as in `_run`)."""
+    advance = macro_step(ports, gauss_seidel)
+
+    def step(t: float, h: float, t_next: float) -> None:
+        try:
+            advance(t, h)
+        except StepFault as fault:
+            raise StepEnded(*step_failure(fault, row, columns, t, t_next, gauss_seidel)) from None
+        if not math.isfinite(sum(row)):
+            raise StepEnded(DIVERGED, non_finite_message(row, columns, t_next))
+    return step
+
+
 class StepLoop(Protocol):
     """A way of stepping the system other than the fixed-step loop (`step_control.StepControl`)."""
 
@@ -319,8 +354,9 @@ def simulate(plan: SystemPlan, *, master: str, stop_time: float, step: float,
     return outcome
 
 
-def set_up(plan: SystemPlan, units: List[FmuUnit], stop_time: float) -> Dict[str, float]:
-    """Instantiate every unit, apply its start values, initialize; return the inquired values.
+def set_up(plan: SystemPlan, units: List[FmuUnit], stop_time: Optional[float]) -> Dict[str, float]:
+    """Instantiate every unit, apply its start values, initialize (stop_time None: none); return the
+    inquired values.
 
     Raises ConfigurationError naming the unit and the call that failed; the caller closes the units.
     """

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 from typing import Optional
 
-from flexarm.orchestration.cosim import master
-from flexarm.orchestration.cosim.implicit_master import IMPLICIT, ImplicitCoupling
-from flexarm.orchestration.cosim.master import Outcome, RowSink, StopRequest
-from flexarm.orchestration.cosim.step_control import StepControl
-from flexarm.orchestration.cosim.system import SystemPlan
-from flexarm.orchestration.errors import ConfigurationError
+from ..errors import ConfigurationError
+from . import master
+from .implicit_master import IMPLICIT, ImplicitCoupling
+from .master import Outcome, RowSink, StopRequest
+from .step_control import StepControl
+from .system import SystemPlan
 
 MASTERS = master.MASTERS + (IMPLICIT,)
 

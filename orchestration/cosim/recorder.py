@@ -23,7 +23,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, List, Optional, Sequence
 
-from flexarm.orchestration.errors import ResultsWriteError
+from ..errors import ResultsWriteError
 
 #: Rows are collected up to this many characters (ASCII: bytes) before one write call.
 _BUFFER_BYTES = 1 << 20

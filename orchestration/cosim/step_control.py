@@ -34,8 +34,9 @@ from typing import ClassVar, List, Optional, Sequence, Tuple
 
 from fmpy.fmi2 import fmi2Discard
 
-from flexarm.orchestration.cosim.fmu_unit import FmuCallError, can_roll_back
-from flexarm.orchestration.cosim.master import (
+from ..errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ConfigurationError
+from .fmu_unit import FmuCallError, can_roll_back
+from .master import (
     Outcome,
     Port,
     RowSink,
@@ -47,8 +48,7 @@ from flexarm.orchestration.cosim.master import (
     step_failure,
     time_label,
 )
-from flexarm.orchestration.cosim.system import SystemPlan
-from flexarm.orchestration.errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ConfigurationError
+from .system import SystemPlan
 
 MAX_HALVINGS = 10
 #: err below which the next step is twice as long.

@@ -21,7 +21,7 @@ from typing import List, Optional, Sequence, Tuple
 
 import fmpy
 
-from flexarm.orchestration.errors import StepFailed
+from ..errors import StepFailed
 
 FMI2_STATUS = ("fmi2OK", "fmi2Warning", "fmi2Discard", "fmi2Error", "fmi2Fatal", "fmi2Pending")
 DISCARD, ERROR = 2, 3

@@ -39,14 +39,14 @@ from typing import Any, Dict, List, Sequence, Set, Tuple
 
 from fmpy.model_description import ModelDescription, ModelVariable
 
-from flexarm.orchestration.cosim.fmu_description import (
+from ..errors import ConfigurationError
+from .fmu_description import (
     output_dependencies,
     read_description,
     units_match,
     variable_unit,
 )
-from flexarm.orchestration.cosim.recorder import column_name
-from flexarm.orchestration.errors import ConfigurationError
+from .recorder import column_name
 
 SETTABLE_VARIABILITIES = ("fixed", "tunable", "discrete", "continuous")
 

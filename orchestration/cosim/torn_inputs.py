@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import List, Sequence, Set, Tuple
 
-from flexarm.orchestration.cosim.system import SystemPlan
+from .system import SystemPlan
 
 #: Per instance, in the visiting order: the row positions its inputs read and the positions of its outputs.
 Wiring = Sequence[Tuple[Sequence[int], range]]
