@@ -1,97 +1,71 @@
-"""The paper's closed loop as one FMU (``ClosedLoop.fmu``), built on fmpy's container FMU.
+"""The paper's closed loop as one FMU (``ClosedLoop.fmu``): this project's master over the loop's three
+FMUs, nested in it.
 
-`write_container_fmu` packs a scenario of `engines.scenarios` (trajectory, controller and
-plant FMUs, their connections and start values) into one FMI 2.0 co-simulation FMU whose binary is
-fmpy's ``container_fmu`` (``fmpy.container_fmu``, fmpy 0.3.32). ``fmpy simulate ClosedLoop.fmu``
-runs the scenario. The FMU exposes
+`write_container_fmu` packs a scenario of `engines.scenarios` (trajectory, controller and plant
+FMUs, their connections and start values, the master and its step) into one FMI 2.0 co-simulation
+FMU, built like the project's other FMUs (pythonfmu's binary behind the loader of
+``fmus/loader``, `packaging.build.assemble_fmu`), whose slave is `closed_loop_slave.ClosedLoop`:
+it runs the scenario's master (implicit by default) at the scenario's step in the FMU's own
+process, takes any communication step a host asks for (canHandleVariableCommunicationStepSize),
+returns fmi2Discard with the reason when the arm diverges, and saves, restores and serializes its
+state with the nested FMUs' states. ``fmpy simulate ClosedLoop.fmu`` runs the scenario; at points
+on the scenario's step grid, with the results of ``flexarm run`` at the same master and step.
+
+The FMU exposes
 
 * outputs: the plant's y, y_dot, d, theta, y_tip, tip_x, tip_y, the controller's tau, e, W_norm,
   V_norm and the trajectory's y_d, y_d_dot, y_d_ddot (same names, units and descriptions);
 * parameters (fixed, start = the scenario's value): the plant's m_p, J_p, damping and alpha, every
   parameter of the controller (its gains first), and any other variable the scenario sets
-  (named ``instance.variable`` if its name is taken);
-* ``time`` (independent, value reference 0).
+  (named ``instance_variable`` if its name is taken).
 
-Inside, the container steps all three FMUs from t with a fixed step, the scenario's communication
-step rounded down to a power of two (see below), and then copies the connections, ordered so that
-the controller's torque is read after its inputs are set (a Jacobi iteration: every FMU steps with
-the inputs of t, and the torque at t + h follows from the plant and trajectory outputs at t + h).
-The DefaultExperiment's stepSize (the communication step of ``fmpy simulate``) is a whole number
-of fixed steps.
-
-fmpy 0.3.32's container and FMI 2.0 FMUs, and what is done here about it:
-
-* ``write_configuration`` writes the type of a connection as the modelDescription type (``Real``)
-  where the binary only reads ``Float64`` (or ``Int32``): the connection types are rewritten;
-* ``create_container_fmu`` writes the modelDescription with an empty ModelStructure (``fmpy
-  validate`` fails), numbers the variables from value reference 0, which the binary reserves for
-  the time (every output would read the variable before it), zips the archive into a file inside
-  the directory it archives (a stray ``Container.zip`` in the FMU) and ships binaries for
-  platforms the nested FMUs lack: it is not used; this module writes the modelDescription (with
-  Outputs and InitialUnknowns, value references from 1, time at 0) and the archive itself;
-* ``parallelDoStep`` steps the FMUs on several threads, which aborts the process with Python
-  FMUs: it is off;
-* the binary keeps its time as a sum of fixed steps and refuses a communication point that
-  differs from that sum by more than about one rounding error, which a sum of steps like 1e-4
-  does after a few hundred steps: the fixed step is a power of two (2^-14 s for 1e-4), whose sums
-  are exact;
-* it has no FMU state, does not implement fmi2SetDebugLogging (returns fmi2Error) and takes
-  only communication steps that are whole numbers of its fixed step, so the FMU declares
-  canGetAndSetFMUstate and canHandleVariableCommunicationStepSize false;
-* a nested FMU's fmi2Discard (the paper's scenarios diverge with the paper's gains, and the plant or
-  controller then discards its step with the reason in its log) reaches the host as fmi2Error;
-  the log tells it apart: the nested FMU's message, then the container's line for the nested call,
-  ``[plant] fmi2DoStep(currentCommunicationPoint=..., ...) -> fmi2Discard`` (with logging on:
-  ``loggingOn`` at fmi2Instantiate). ``flexarm check`` counts such an fmi2Error as the nested
-  FMU's discard (`cosim.stopped_by_discard`);
-* after that fmi2Error, fmi2Reset resets the nested FMUs but not the container's own stepping: in
-  the next run it steps them from the start time twice, which they refuse (instantiate anew instead).
+It carries a renamed copy (`package_name` of ``ClosedLoop``) of the ``flexarm`` modules the slave
+runs (`carried_files`: ``fmus.base``, ``orchestration.errors``, ``orchestration.cosim``, the
+slave), which import each other relatively; fmpy and numpy come from the Python environment, as
+for the other FMUs. Its resources hold the nested FMU files (``nested/``) and the configuration
+(``closed_loop.json``) the slave reads.
 """
 from __future__ import annotations
 
-import copy
 import json
-import math
 import tempfile
-import uuid
-import zipfile
 from pathlib import Path
-from typing import Any, Dict, List, Tuple, Union
-from xml.etree.ElementTree import Element, SubElement, fromstring, tostring
+from typing import Any, Dict, List, Tuple
 
-import fmpy
-from fmpy import read_model_description
-from fmpy.container_fmu import __version__ as CONTAINER_VERSION
-from fmpy.container_fmu import write_configuration
-from fmpy.container_fmu.config import Component, Configuration, Connection
 from fmpy.model_description import ModelVariable
 
-from flexarm.fmus.base.about import AUTHOR, LICENSE, PACKAGE_VERSION, generation_time
-from flexarm.orchestration.cosim.system import SystemPlan, plan_system
+import flexarm.fmus
+import flexarm.orchestration
+from flexarm.orchestration.cosim.stepwise import STEPWISE_MASTERS
+from flexarm.orchestration.cosim.system import SystemPlan, SystemSpec, plan_system
 from flexarm.orchestration.engines.scenarios import CONTROLLER, PLANT, TRAJECTORY, Scenario
 from flexarm.orchestration.errors import ConfigurationError
-from flexarm.orchestration.packaging.build import write_zip_entry
+from flexarm.orchestration.interop import closed_loop_slave
+from flexarm.orchestration.packaging.build import assemble_fmu, compile_loader, package_name
 
 MODEL_NAME = "ClosedLoop"
-MODEL_IDENTIFIER = "container_fmu"
-BINARY = Path(fmpy.__file__).parent / "container_fmu" / "binaries" / "x86_64-linux" / "container_fmu.so"
 EXPOSED_OUTPUTS = (
     (PLANT, ("y", "y_dot", "d", "theta", "y_tip", "tip_x", "tip_y")),
     (CONTROLLER, ("tau", "e", "W_norm", "V_norm")),
     (TRAJECTORY, ("y_d", "y_d_dot", "y_d_ddot")),
 )
 EXPOSED_PLANT_PARAMETERS = ("m_p", "J_p", "damping", "alpha")
-#: The container binary's type names for the modelDescription's.
-BINARY_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
-LOG_CATEGORIES = {"logStatusError": "Errors of the container", "logFMICalls": "FMI calls of the nested FMUs",
-                  "logNested": "Messages of the nested FMUs"}
+FMUS_DIR = Path(flexarm.fmus.__file__).resolve().parent
+ORCHESTRATION_DIR = Path(flexarm.orchestration.__file__).resolve().parent
+SLAVE_MODULE = "orchestration.interop.closed_loop_slave"
 
 
-def power_of_two_step(step: float) -> float:
-    """The largest power of two not above `step`: sums of it are exact in binary floating point."""
-    if not (math.isfinite(step) and step > 0):
-        raise ConfigurationError(f"the step must be a positive number, not {step}")
-    return 2.0 ** math.floor(math.log2(step))
+def carried_files() -> Dict[str, Path]:
+    """{path inside the FMU's package copy: source file}: the copy mirrors the ``flexarm`` namespace
+    (``fmus/``, ``orchestration/``) with what the slave imports; its root's ``__init__.py`` is the
+    (empty) one of ``fmus``."""
+    files = {"__init__.py": FMUS_DIR / "__init__.py", "fmus/__init__.py": FMUS_DIR / "__init__.py",
+             "orchestration/__init__.py": ORCHESTRATION_DIR / "__init__.py",
+             "orchestration/errors.py": ORCHESTRATION_DIR / "errors.py",
+             f"{SLAVE_MODULE.replace('.', '/')}.py": Path(closed_loop_slave.__file__).resolve()}
+    for folder, prefix in ((FMUS_DIR / "base", "fmus/base"), (ORCHESTRATION_DIR / "cosim", "orchestration/cosim")):
+        files.update({f"{prefix}/{path.name}": path for path in sorted(folder.glob("*.py"))})
+    return files
 
 
 def _base(name: str) -> str:
@@ -99,9 +73,9 @@ def _base(name: str) -> str:
 
 
 def _exposed(plan: SystemPlan) -> Tuple[List[Tuple[str, ModelVariable]], List[Tuple[str, ModelVariable, Any]]]:
-    """(outputs, parameters) of the container: [(instance, nested variable)] and
-    [(instance, nested variable, start)], each in the order of the module docstring (a start value
-    as the system plan holds it: text or a number)."""
+    """(outputs, parameters) of the FMU: [(instance, nested variable)] and [(instance, nested
+    variable, start)], each in the order of the module docstring (a start value as the system plan
+    holds it: text or a number)."""
     units = {u.name: u for u in plan.units}
     outputs = [(instance, v) for instance, bases in EXPOSED_OUTPUTS for base in bases
                for v in units[instance].description.modelVariables if v.causality == "output" and _base(v.name) == base]
@@ -115,150 +89,84 @@ def _exposed(plan: SystemPlan) -> Tuple[List[Tuple[str, ModelVariable]], List[Tu
     return outputs, parameters
 
 
-def _exposed_names(outputs, parameters) -> List[str]:
-    names, seen = [], {"time"}
-    for instance, variable, *_ in [*outputs, *parameters]:
-        name = variable.name if variable.name not in seen else f"{instance}.{variable.name}"
-        seen.add(name)
-        names.append(name)
-    return names
-
-
-def _nested_xml(plan: SystemPlan) -> Dict[str, Element]:
-    result = {}
-    for unit in plan.units:
-        with zipfile.ZipFile(unit.path) as archive:
-            result[unit.name] = fromstring(archive.read("modelDescription.xml"))
-    return result
-
-
-def _format_start(variable, value) -> str:
+def _typed(variable: ModelVariable, value: Any) -> Any:
+    """A start value (text or number) as the JSON number or boolean of the variable's type."""
     if variable.type == "Real":
-        return repr(float(value))
+        return float(value)
     if variable.type == "Boolean":
-        return "true" if str(value).lower() in ("true", "1") else "false"
-    return str(int(value))
+        return str(value).strip().lower() in ("true", "1")
+    return int(value)
 
 
-def _model_description(scenario: Scenario, plan: SystemPlan, output_step: float) -> bytes:
-    """The container's modelDescription.xml (see the module docstring)."""
+def _declarations(plan: SystemPlan) -> List[Dict[str, Any]]:
+    """The FMU's variables (`closed_loop_slave.ClosedLoop` declares them): one per exposed base name
+    of a nested instance, an array over its elements ``[1]`` .. ``[n]``, outputs first."""
     outputs, parameters = _exposed(plan)
-    names = _exposed_names(outputs, parameters)
-    nested = _nested_xml(plan)
-    variables = Element("ModelVariables")
-    SubElement(variables, "ScalarVariable", dict(name="time", valueReference="0", causality="independent",
-                                                 variability="continuous", description="Simulation time"))
-    SubElement(variables[0], "Real", dict(unit="s"))
-    used_units = {"s"}
-    exposed: List[Union[Tuple[str, ModelVariable], Tuple[str, ModelVariable, Any]]] = [*outputs, *parameters]
-    for k, ((instance, variable, *start), name) in enumerate(zip(exposed, names)):
-        is_output = not start
-        attributes = dict(name=name, valueReference=str(k + 1),
-                          description=f"{instance}: {variable.description}" if variable.description else instance,
-                          causality="output" if is_output else "parameter",
-                          variability=variable.variability if is_output else "fixed",
-                          initial="calculated" if is_output else "exact")
-        typed: Dict[str, str] = {}
-        if variable.type == "Real" and variable.unit:
-            typed["unit"] = variable.unit
-            used_units.add(variable.unit)
-            if variable.displayUnit:
-                typed["displayUnit"] = variable.displayUnit
-        for bound in ("min", "max"):
-            if not is_output and getattr(variable, bound) is not None:
-                typed[bound] = str(getattr(variable, bound))
-        if not is_output:
-            typed["start"] = _format_start(variable, start[0])
-        SubElement(SubElement(variables, "ScalarVariable", attributes), variable.type, typed)
-
-    guid = "{%s}" % uuid.uuid5(uuid.NAMESPACE_URL, MODEL_NAME + PACKAGE_VERSION + tostring(variables, "unicode"))
-    root = Element("fmiModelDescription", dict(
-        fmiVersion="2.0", modelName=MODEL_NAME, guid=guid,
-        description=f"{scenario.name}: the closed loop of Fig. 1 of Tang, Sun, Sun, Hu (IJCAS 2006), NN tip "
-                    f"control of a two-link flexible arm, as one FMU",
-        author=AUTHOR, license=LICENSE, version=PACKAGE_VERSION,
-        generationTool=f"flexarm-cosim {PACKAGE_VERSION} (fmpy {fmpy.__version__} container_fmu {CONTAINER_VERSION})",
-        generationDateAndTime=generation_time(), variableNamingConvention="structured"))
-    SubElement(root, "CoSimulation", dict(
-        modelIdentifier=MODEL_IDENTIFIER, needsExecutionTool="true", canHandleVariableCommunicationStepSize="false",
-        canInterpolateInputs="false", canBeInstantiatedOnlyOncePerProcess="false",
-        canNotUseMemoryManagementFunctions="true", canGetAndSetFMUstate="false", canSerializeFMUstate="false"))
-    unit_definitions = SubElement(root, "UnitDefinitions")
-    known = {u.get("name"): u for tree in nested.values() for u in tree.iter("Unit")}
-    for unit in sorted(used_units):
-        unit_definitions.append(copy.deepcopy(known[unit]))
-    categories = SubElement(root, "LogCategories")
-    for name, text in LOG_CATEGORIES.items():
-        SubElement(categories, "Category", dict(name=name, description=text))
-    SubElement(root, "DefaultExperiment", dict(startTime="0.0", stopTime=repr(scenario.stop_time),
-                                               stepSize=repr(output_step)))
-    root.append(variables)
-    structure = SubElement(root, "ModelStructure")
-    indices = [str(k + 2) for k in range(len(outputs))]          # index = position in ModelVariables, time first
-    outputs_node, initial_node = SubElement(structure, "Outputs"), SubElement(structure, "InitialUnknowns")
-    for index in indices:
-        SubElement(outputs_node, "Unknown", dict(index=index, dependencies=""))   # the container has no inputs
-        SubElement(initial_node, "Unknown", dict(index=index))
-    return tostring(root, encoding="UTF-8", xml_declaration=True)
+    groups: Dict[Tuple[str, str], List[Tuple[ModelVariable, Any]]] = {}
+    causality: Dict[Tuple[str, str], str] = {}
+    for instance, variable, *start in [*outputs, *parameters]:
+        key = (instance, _base(variable.name))
+        groups.setdefault(key, []).append((variable, start[0] if start else None))
+        causality[key] = "parameter" if start else "output"
+    declarations, names = [], set()
+    for (instance, base), elements in groups.items():
+        shape = [] if elements[0][0].name == base else [len(elements)]
+        if shape and [v.name for v, _ in elements] != [f"{base}[{i}]" for i in range(1, len(elements) + 1)]:
+            raise ConfigurationError(f"{instance}.{base}: only scalars and vectors can be exposed by the closed-loop FMU")
+        name = base if base not in names else f"{instance}_{base}"
+        names.add(name)
+        first = elements[0][0]
+        declaration: Dict[str, Any] = dict(
+            name=name, causality=causality[(instance, base)], shape=shape, type=first.type,
+            description=f"{instance}: {first.description}" if first.description else instance,
+            sources=[f"{instance}.{v.name}" for v, _ in elements])
+        if first.type == "Real":
+            declaration["unit"] = first.unit or "1"
+        if declaration["causality"] == "parameter":
+            starts = [_typed(v, value) for v, value in elements]
+            declaration["start"] = starts if shape else starts[0]
+            for bound in ("min", "max"):
+                if getattr(first, bound) is not None:
+                    declaration[bound] = _typed(first, getattr(first, bound))
+        declarations.append(declaration)
+    return declarations
 
 
-def _ordered_connections(plan: SystemPlan, connections) -> list:
-    """Connections into the instances visited first (`SystemPlan.order`) first, so that a
-    direct-feedthrough output is copied after the inputs it depends on."""
-    rank = {plan.units[i].name: k for k, i in enumerate(plan.order)}
-    return sorted(connections, key=lambda c: rank[c.target.instance])
-
-
-def _configuration_json(scenario: Scenario, plan: SystemPlan, connections, md_path: Path, fixed_step: float) -> str:
-    """resources/container.json through fmpy's write_configuration, connection types repaired."""
-    md = read_model_description(str(md_path))
-    md.coSimulation.fixedInternalStepSize = fixed_step
-    components = {u.name: Component(u.name, Path(u.path), u.description) for u in plan.units}
-    variables = {u.name: {v.name: v for v in u.description.modelVariables} for u in plan.units}
-    container_variables = [v for v in md.modelVariables if v.causality != "independent"]
-    outputs, parameters = _exposed(plan)
-    mappings = {mine: [(components[instance], nested)]
-                for mine, (instance, nested, *_) in zip(container_variables, [*outputs, *parameters])}
-    links = [Connection(components[c.source.instance], [variables[c.source.instance][c.source.name]],
-                        components[c.target.instance], [variables[c.target.instance][c.target.name]])
-             for c in _ordered_connections(plan, connections)]
-    configuration = Configuration(parallelDoStep=False, modelDescription=md, components=list(components.values()),
-                                  connections=links, variableMappings=mappings)
-    with tempfile.TemporaryDirectory(prefix="flexarm_container_") as work:
-        path = Path(work) / "container.json"
-        write_configuration(configuration, path)
-        data = json.loads(path.read_text())
-    for connection in data["connections"]:
-        connection["variableType"] = BINARY_TYPES.get(connection["variableType"], connection["variableType"])
-    return json.dumps(data, indent=2, sort_keys=True) + "\n"
+def configuration(scenario: Scenario, spec: SystemSpec, plan: SystemPlan) -> Dict[str, Any]:
+    """resources/closed_loop.json (`closed_loop_slave`)."""
+    if scenario.master not in STEPWISE_MASTERS or scenario.step_tolerance is not None:
+        raise ConfigurationError(f"the closed-loop FMU runs a master at a fixed step ({', '.join(STEPWISE_MASTERS)}); "
+                                 f"not master {scenario.master!r} with step control")
+    interval = scenario.effective_output_interval() or scenario.step
+    return {
+        "description": f"{scenario.name}: the closed loop of Fig. 1 of Tang, Sun, Sun, Hu (IJCAS 2006), NN tip "
+                       f"control of a two-link flexible arm, as one FMU (master {scenario.master}, internal step "
+                       f"{scenario.step:g} s)",
+        "default_experiment": dict(start_time=0.0, stop_time=scenario.stop_time, step_size=interval),
+        "master": scenario.master, "step": scenario.step,
+        "instances": {name: Path(path).name for name, path in spec.instances.items()},
+        "connections": [[str(c.source), str(c.target)] for c in spec.connections],
+        "record": [str(r) for r in spec.record], "record_outputs_of": list(spec.record_outputs_of),
+        "variables": _declarations(plan),
+    }
 
 
 def write_container_fmu(scenario: Scenario, fmus: Dict[str, Path], out: Path) -> Path:
     """Write `scenario` (`make_scenario`) with the FMU files `fmus` (model name -> path, `find_fmus`)
-    as the closed-loop FMU `out` (fmpy's container); returns `out`."""
+    as the closed-loop FMU `out`; returns `out`. ConfigurationError if the scenario cannot be packed
+    (a step-controlled master, FMUs that cannot serialize their state, a bad start value)."""
     spec = scenario.system(fmus)
     plan = plan_system(spec)
-    fixed_step = power_of_two_step(scenario.step)
-    interval = scenario.effective_output_interval() or scenario.step
-    output_step = fixed_step * max(1, math.floor(interval / fixed_step + 1e-9))
-    entries: Dict[str, bytes] = {}
-    with tempfile.TemporaryDirectory(prefix="flexarm_container_") as work:
-        md_path = Path(work) / "modelDescription.xml"
-        md_path.write_bytes(_model_description(scenario, plan, output_step))
-        entries["modelDescription.xml"] = md_path.read_bytes()
-        entries["resources/container.json"] = _configuration_json(scenario, plan, spec.connections, md_path,
-                                                                  fixed_step).encode()
-    for unit in plan.units:
-        with zipfile.ZipFile(unit.path) as nested:
-            for name in nested.namelist():
-                if not name.endswith("/"):
-                    entries[f"resources/{Path(unit.path).stem}/{name}"] = nested.read(name)
-    entries[f"binaries/linux64/{MODEL_IDENTIFIER}.so"] = BINARY.read_bytes()
+    settings = configuration(scenario, spec, plan)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(f".{out.name}.partial")
-    with zipfile.ZipFile(partial, "w") as archive:
-        for name in sorted(entries):
-            write_zip_entry(archive, name, entries[name], executable="/binaries/" in f"/{name}")
-    partial.replace(out)
-    return out
+    with tempfile.TemporaryDirectory(prefix="flexarm_closed_loop_") as work:
+        work_dir = Path(work)
+        (work_dir / closed_loop_slave.CONFIGURATION).write_text(json.dumps(settings, indent=1) + "\n")
+        nested = work_dir / closed_loop_slave.NESTED
+        nested.mkdir()
+        for path in spec.instances.values():
+            (nested / Path(path).name).write_bytes(Path(path).read_bytes())
+        package = f"{package_name(MODEL_NAME)}.{SLAVE_MODULE}"
+        return assemble_fmu(MODEL_NAME, package, carried_files(), out, compile_loader(work_dir),
+                            resources=[work_dir / closed_loop_slave.CONFIGURATION, nested])

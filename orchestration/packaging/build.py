@@ -26,7 +26,7 @@ import tempfile
 import warnings
 import zipfile
 from pathlib import Path
-from typing import Dict, Iterator, List, Mapping, Optional, Sequence, Set, Tuple
+from typing import Callable, Dict, Iterator, List, Mapping, Optional, Sequence, Set, Tuple
 
 import pythonfmu
 from pythonfmu.builder import FmuBuilder
@@ -176,8 +176,9 @@ def compile_loader(work_dir: Path) -> Optional[Path]:
     return output
 
 
-def _slave_script(model: str, module: str) -> str:
-    """The script pythonfmu instantiates: a subclass (deepest in the hierarchy, same name) of the model.
+def _slave_script(model: str, package_module: str) -> str:
+    """The script pythonfmu instantiates: a subclass (deepest in the hierarchy, same name) of the model,
+    class `model` of `package_module` (a module of the FMU's package copy).
 
     If the FMU's package is already imported from a directory that no longer exists, it is imported
     again from this copy.
@@ -187,8 +188,7 @@ def _slave_script(model: str, module: str) -> str:
     namespace is freed and the next instantiation crashes. The script therefore adds one reference per
     execution.
     """
-    package = package_name(model)
-    package_module = package + module[len(FMUS_PACKAGE):]
+    package = package_module.split(".")[0]
     return (f'"""FMU entry point of {model}."""\n'
             "import os\nimport sys\n\n"
             "# A copy of this FMU extracted elsewhere may have been imported into this interpreter and its\n"
@@ -206,8 +206,8 @@ def _slave_script(model: str, module: str) -> str:
             f'    """{model} as packaged in this FMU."""\n')
 
 
-def _module_file(package_dir: Path, module: str) -> Path:
-    relative = Path(*module[len(FMUS_PACKAGE) + 1:].split("."))
+def _module_file(package_dir: Path, package_module: str) -> Path:
+    relative = Path(*package_module.split(".")[1:])
     return package_dir / relative.with_suffix(".py")
 
 
@@ -250,29 +250,44 @@ def build_fmu(model: str, module: str, out_dir: Path, loader: Optional[Path],
     `loader` is the compiled loader library, or None to keep pythonfmu's binary.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
-    package = package_name(model)
+
+    def add_libraries(package_dir: Path) -> None:
+        _add_plant_library(package_dir, module)
+        _add_controller_library(package_dir, module)
+
+    return assemble_fmu(model, package_name(model) + module[len(FMUS_PACKAGE):],
+                        {**carried_parts(module, extra_modules), **extra_modules}, out_dir / f"{model}.fmu",
+                        loader, prepare=add_libraries)
+
+
+def assemble_fmu(model: str, package_module: str, files: Mapping[str, Path], target: Path, loader: Optional[Path],
+                 resources: Sequence[Path] = (), prepare: Optional[Callable[[Path], None]] = None) -> Path:
+    """Write the FMU `target` of class `model` of `package_module`, a module of the package copy
+    made of `files` (path inside the copy -> source file; the copy's name is the first part of
+    `package_module`), with the files and folders `resources` added to its resources and, after
+    the copy is laid out, ``prepare(package_dir)``; returns `target`."""
+    package = package_module.split(".")[0]
     with tempfile.TemporaryDirectory(prefix="flexarm_build_") as work:
         work_dir = Path(work)
         package_dir = work_dir / package
-        for relative, source in {**carried_parts(module, extra_modules), **extra_modules}.items():
+        for relative, source in files.items():
             (package_dir / relative).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(source, package_dir / relative)
-        if not _module_file(package_dir, module).is_file():
-            raise BuildError(f"{model}: module {module} does not exist")
-        _add_plant_library(package_dir, module)
-        _add_controller_library(package_dir, module)
+        if not _module_file(package_dir, package_module).is_file():
+            raise BuildError(f"{model}: module {package_module} does not exist in its package copy")
+        if prepare is not None:
+            prepare(package_dir)
         script = work_dir / f"flexarm_{model}_slave.py"
-        script.write_text(_slave_script(model, module))
+        script.write_text(_slave_script(model, package_module))
         raw = work_dir / "raw" / f"{model}.fmu"
         try:
-            FmuBuilder.build_FMU(script, dest=raw, project_files=[package_dir])
+            FmuBuilder.build_FMU(script, dest=raw, project_files=[package_dir, *resources])
         finally:
             if str(work_dir) in sys.path:
                 sys.path.remove(str(work_dir))
             _forget_modules(package, script.stem)
-        target = out_dir / f"{model}.fmu"
-        _finish_archive(raw, target, model, loader)
-    return target
+        _finish_archive(raw, Path(target), model, loader)
+    return Path(target)
 
 
 def _add_plant_library(package_dir: Path, module: str) -> None:
