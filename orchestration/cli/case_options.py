@@ -18,7 +18,8 @@ def add_case_options(parser: argparse.ArgumentParser, step_help: str, out_help: 
     parser.add_argument("--out", type=Path, required=True, help=out_help)
 
 
-def exported_scenario(args: argparse.Namespace) -> Scenario:
-    """The scenario the options name; stop time and step not given are the scenario's defaults."""
+def exported_scenario(args: argparse.Namespace, **options) -> Scenario:
+    """The scenario the options name, with `options` (other fields of the scenario); stop time and
+    step not given are the scenario's defaults."""
     given = {key: value for key, value in (("stop_time", args.stop_time), ("step", args.step)) if value is not None}
-    return make_scenario(args.case, args.controller, args.alpha, **given)
+    return make_scenario(args.case, args.controller, args.alpha, **given, **options)

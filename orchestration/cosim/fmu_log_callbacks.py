@@ -6,15 +6,22 @@ Python logger per process, the one registered last: when several instances each 
 logger, every instance's messages reach the newest instance's logger, and a fault message quotes
 the wrong FMU or none.
 
-`InstanceCallbacks` therefore registers one shared Python logger, `_dispatch`, for every instance,
-and gives each instance a ``componentEnvironment`` of its own (a number). FMI 2.0 requires an FMU to
-pass that value back with every message, so `_dispatch` finds the instance's logger by it. Messages
-with an unknown ``componentEnvironment`` (an instance on fmpy's default callbacks, whose proxy now
-reaches `_dispatch` too) are printed as fmpy's default logger prints them.
+`InstanceCallbacks` therefore registers one shared Python logger, the routing's dispatcher, for every
+instance, and gives each instance a ``componentEnvironment`` of its own (a number). FMI 2.0 requires
+an FMU to pass that value back with every message, so the dispatcher finds the instance's logger by
+it. Messages with an unknown ``componentEnvironment`` (an instance on fmpy's default callbacks, whose
+proxy now reaches the dispatcher too) are printed as fmpy's default logger prints them.
+
+The routing (dispatcher, table and numbering) is one per process, kept in ``sys.modules`` under
+`ROUTING`, because the proxy is: the closed-loop FMU (`interop.closed_loop_slave`) runs a copy of
+this module in the host's interpreter, and with a table per copy, each copy's instances would
+take the proxy from the other's and number theirs from 1 too.
 """
 from __future__ import annotations
 
 import itertools
+import sys
+import types
 import weakref
 from ctypes import byref
 from typing import Callable, Dict, Optional
@@ -32,20 +39,28 @@ from fmpy.logging import addLoggerProxy
 #: A Python FMI logger: (componentEnvironment, instanceName, status, category, message), texts as bytes.
 Logger = Callable[[Optional[int], bytes, int, bytes, bytes], None]
 
-_environments = itertools.count(1)
-_instances: Dict[int, "weakref.ref[InstanceCallbacks]"] = {}
+ROUTING = "flexarm_fmu_log_routing"
 
 
-def _dispatch(environment, instance_name, status, category, message):
-    callbacks = _instances.get(environment)
-    target = callbacks() if callbacks is not None else None
-    if target is None:
-        printLogMessage(environment, instance_name, status, category, message)
-    else:
-        target.logger(environment, instance_name, status, category, message)
+def _routing() -> types.ModuleType:
+    """The process's routing of log messages (module docstring), made on first use."""
+    routing = sys.modules.get(ROUTING)
+    if routing is None:
+        routing = types.ModuleType(ROUTING, "FMU log messages by componentEnvironment (flexarm cosim.fmu_log_callbacks)")
+        instances: Dict[int, "weakref.ref[InstanceCallbacks]"] = {}
 
+        def dispatch(environment, instance_name, status, category, message):
+            callbacks = instances.get(environment)
+            target = callbacks() if callbacks is not None else None
+            if target is None:
+                printLogMessage(environment, instance_name, status, category, message)
+            else:
+                target.logger(environment, instance_name, status, category, message)
 
-_DISPATCH = fmi2CallbackLoggerTYPE(_dispatch)
+        routing.instances, routing.environments = instances, itertools.count(1)
+        routing.dispatch = fmi2CallbackLoggerTYPE(dispatch)
+        sys.modules[ROUTING] = routing
+    return routing
 
 
 class InstanceCallbacks:
@@ -56,14 +71,16 @@ class InstanceCallbacks:
     """
 
     def __init__(self, logger: Logger):
+        routing = _routing()
         self.logger = logger
-        self.environment = next(_environments)
+        self.environment = next(routing.environments)
         self.functions = fmi2CallbackFunctions()
-        self.functions.logger = _DISPATCH
+        self.functions.logger = routing.dispatch
         self.functions.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self.functions.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self.functions.componentEnvironment = self.environment
-        # Re-registers `_dispatch` as the proxy's logger, should another caller have replaced it.
+        # Re-registers the dispatcher as the proxy's logger, should another caller have replaced it.
         addLoggerProxy(byref(self.functions))
         environment = self.environment
-        _instances[environment] = weakref.ref(self, lambda _: _instances.pop(environment, None))
+        instances = routing.instances
+        instances[environment] = weakref.ref(self, lambda _: instances.pop(environment, None))

@@ -1,13 +1,13 @@
-"""The closed loop as one FMU on fmpy's container: valid, its variables in place, and `fmpy simulate`
-of it matches flexarm run."""
+"""The closed-loop FMU on our own master: valid, its variables in place, any host step landing exactly,
+the results of flexarm run, a discard with its reason, exact state rollback, flexarm check and a C host."""
 import argparse
-import json
-import xml.etree.ElementTree as ET
 import zipfile
 
 import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import fmi2Discard
 from fmpy.util import read_csv
 from fmpy.validation import validate_fmu
 
@@ -15,102 +15,197 @@ from flexarm.orchestration.cli.export_fmu import add_subcommand
 from flexarm.orchestration.engines.runner import RESULTS_CSV, run_scenario
 from flexarm.orchestration.engines.scenarios import make_scenario
 from flexarm.orchestration.errors import ConfigurationError
+from flexarm.orchestration.interop.c_host import compile_c_host, host_rows, run_c_host
 from flexarm.orchestration.interop.check import FmpyInstance, check_fmus, model_description_problems, passed
-from flexarm.orchestration.interop.container import power_of_two_step, write_container_fmu
+from flexarm.orchestration.interop.container import write_container_fmu
 
-STEP = 2.0 ** -14
-#: A gentler loop than the paper's gains (small gains, boundary layer instead of sgn), so that a short
-#: run stays smooth and results can be compared sample by sample; the FMU must carry these values.
-GENTLE = (("controller.Kp[1]", "2"), ("controller.Kp[2]", "2"), ("controller.E", "5"), ("controller.Q", "5"),
-          ("controller.phi", "0.1"))
+STEP = 1e-4
+STOP = 0.03
+#: Host step sequences whose points lie on the grid of 1e-4 s (the last one varies).
+ON_GRID = {"1e-4": [1e-4] * 300, "1e-3": [1e-3] * 30, "0.01": [0.01] * 3,
+           "varying": [1e-4, 3e-4, 2e-4, 1e-3, 4e-4] * 15}
+OUTPUTS = ("y[1]", "y[2]", "tau[1]", "tau[2]", "e[2]", "d[2]", "W_norm", "y_d[2]")
+COLUMNS = ("plant.y[1]", "plant.y[2]", "controller.tau[1]", "controller.tau[2]", "controller.e[2]", "plant.d[2]",
+           "controller.W_norm", "trajectory.y_d[2]")
+
+
+def _scenario(**options):
+    """Case 1, the proposed controller at alpha = 0: bounded under the implicit master (issue target 3)."""
+    return make_scenario(1, "proposed", 0.0, stop_time=STOP, step=STEP, **options)
 
 
 @pytest.fixture(scope="module")
-def case2_lewis(fmu_dir, tmp_path_factory):
-    scenario = make_scenario(2, "lewis")
-    return write_container_fmu(scenario, fmu_dir, tmp_path_factory.mktemp("container") / "ClosedLoop.fmu")
+def closed_loop(fmu_dir, tmp_path_factory):
+    return write_container_fmu(_scenario(), fmu_dir, tmp_path_factory.mktemp("closed_loop") / "ClosedLoop.fmu")
 
 
 @pytest.fixture(scope="module")
-def gentle(fmu_dir, tmp_path_factory):
-    scenario = make_scenario(1, "proposed", stop_time=400 * STEP, step=STEP, master="jacobi", output_interval=STEP,
-                             overrides=GENTLE)
-    return scenario, write_container_fmu(scenario, fmu_dir, tmp_path_factory.mktemp("gentle") / "ClosedLoop.fmu")
+def flexarm_run(fmu_dir, tmp_path_factory):
+    """flexarm run at the same settings, a row every step: {time rounded to 1e-9 s: row}."""
+    out = tmp_path_factory.mktemp("run")
+    assert run_scenario(_scenario(output_interval=STEP), out, fmus=fmu_dir)["status"] == "completed"
+    rows = read_csv(str(out / RESULTS_CSV))
+    return {round(float(r["time"]), 9): np.array([r[c] for c in COLUMNS]) for r in rows}
 
 
-def test_power_of_two_step():
-    assert power_of_two_step(1e-4) == 2.0 ** -14 and power_of_two_step(2.0 ** -10) == 2.0 ** -10
-    with pytest.raises(ConfigurationError):
-        power_of_two_step(0.0)
+def _step_through(fmu: FmpyInstance, sizes, outputs=OUTPUTS, t=0.0):
+    """Step from t by `sizes`; [(host point, outputs)]."""
+    vrs = [fmu.vr(name) for name in outputs]
+    points = []
+    for h in sizes:
+        fmu.slave.doStep(t, h)
+        t += h
+        points.append((t, np.array(fmu.slave.getReal(vrs))))
+    return points
 
 
-def test_closed_loop_fmu_is_valid_and_complete(case2_lewis):
-    assert validate_fmu(str(case2_lewis)) == []
-    with zipfile.ZipFile(case2_lewis) as archive:
+def test_closed_loop_fmu_is_valid_and_complete(closed_loop, fmu_dir):
+    assert validate_fmu(str(closed_loop)) == []
+    with zipfile.ZipFile(closed_loop) as archive:
         names = archive.namelist()
-        xml = archive.read("modelDescription.xml")
-        configuration = json.loads(archive.read("resources/container.json"))
-    assert model_description_problems(xml, container=True) == []
-    assert not [n for n in names if n.endswith(".zip")]                      # no stray archive
-    assert [n for n in names if n.startswith("binaries/")] == ["binaries/linux64/container_fmu.so"]
-    assert "resources/FlexibleArm/binaries/linux64/FlexibleArm.so" in names
-    assert {c["variableType"] for c in configuration["connections"]} == {"Float64"}
-    assert configuration["parallelDoStep"] is False and configuration["fixedStepSize"] == 2.0 ** -14
+        assert model_description_problems(archive.read("modelDescription.xml")) == []
+    assert {"binaries/linux64/ClosedLoop.so", "binaries/linux64/pythonfmu-export.so", "resources/closed_loop.json",
+            "resources/nested/FlexibleArm.fmu", "resources/nested/NNTipController.fmu",
+            "resources/nested/TipTrajectory.fmu"} <= set(names)
+    copy = "resources/flexarm_ClosedLoop_0_1_0/"
+    assert {copy + "orchestration/cosim/implicit_master.py", copy + "fmus/base/slave.py",
+            copy + "orchestration/interop/closed_loop_slave.py"} <= set(names)
+    assert not [n for n in names if n.startswith(copy + "orchestration/engines")]
 
-    md = read_model_description(str(case2_lewis))
+    md = read_model_description(str(closed_loop))
+    assert md.coSimulation.canHandleVariableCommunicationStepSize and md.coSimulation.canGetAndSetFMUstate
+    assert md.coSimulation.canSerializeFMUstate
     variables = {v.name: v for v in md.modelVariables}
-    assert variables["time"].valueReference == 0 and variables["time"].causality == "independent"
-    assert min(v.valueReference for v in md.modelVariables if v.name != "time") == 1
-    for name in ("y[1]", "y[2]", "y_d[1]", "y_d[2]", "tau[1]", "tau[2]", "e[1]", "e[2]", "d[1]", "d[2]"):
+    for name in ("y[1]", "y[2]", "y_d[1]", "y_d[2]", "tau[1]", "tau[2]", "e[1]", "e[2]", "d[1]", "d[2]", "tip_x"):
         assert variables[name].causality == "output", name
-    starts = {name: float(variables[name].start) for name in ("m_p", "J_p", "damping", "alpha", "Kv[1]", "F", "Zm")}
-    assert starts == {"m_p": 0.01, "J_p": 0.0005, "damping": 0.6, "alpha": 1.0, "Kv[1]": 10.0, "F": 1000.0, "Zm": 1000.0}
-    assert variables["y[1]"].unit == "rad" and variables["y[1]"].displayUnit == "deg"
-    assert float(md.defaultExperiment.stopTime) == 20.0 and float(md.defaultExperiment.stepSize) == 16 * 2.0 ** -14
-    root = ET.fromstring(xml)
-    assert root.find("CoSimulation").get("canGetAndSetFMUstate") == "false"
+    gains = {v.name: float(v.start) for v in read_model_description(str(fmu_dir["NNTipController"])).modelVariables
+             if v.name in ("Kp[1]", "E")}
+    starts = {name: float(variables[name].start) for name in ("m_p", "J_p", "damping", "alpha", "Kp[1]", "E")}
+    assert starts == {"m_p": 0.0, "J_p": 0.0, "damping": 0.2, "alpha": 0.0, **gains} and len(gains) == 2
+    assert variables["y[1]"].unit == "rad" and variables["h"].type == "Integer"
+    assert float(md.defaultExperiment.stopTime) == STOP and float(md.defaultExperiment.stepSize) == 1e-3
 
 
-def test_value_references_are_not_shifted(case2_lewis, tmp_path):
-    fmu = FmpyInstance(case2_lewis, tmp_path)
-    fmu.initialize()
-    y_d, e = fmu.vr("y_d[2]"), fmu.vr("e[2]")
-    assert fmu.slave.getReal([0, y_d, e]) == [0.0, 1.0, 1.0]        # time, cos 0, y_d - y with the arm at 0
-    fmu.slave.doStep(0.0, 4 * 2.0 ** -14)
-    assert fmu.slave.getReal([0])[0] == 4 * 2.0 ** -14
-    fmu.close()
+@pytest.mark.parametrize("sequence", sorted(ON_GRID))
+def test_host_steps_on_the_grid_give_flexarm_run(closed_loop, flexarm_run, tmp_path, sequence):
+    """Any host step whose points lie on the case's 1e-4 s grid: the results of flexarm run (same
+    master and step), to 1e-9 rad (the internal steps are the same calls, so in fact bit for bit)."""
+    with FmpyInstance(closed_loop, tmp_path) as fmu:
+        fmu.initialize()
+        points = _step_through(fmu, ON_GRID[sequence])
+    assert points[-1][0] == pytest.approx(STOP, abs=1e-12)
+    for t, values in points:
+        np.testing.assert_allclose(values, flexarm_run[round(t, 9)], rtol=0, atol=1e-9)
 
 
-def test_fmpy_simulate_matches_flexarm_run(gentle, fmu_dir, tmp_path):
-    scenario, fmu = gentle
-    assert run_scenario(scenario, tmp_path / "run", fmus=fmu_dir)["status"] == "completed"
-    ours = read_csv(str(tmp_path / "run" / RESULTS_CSV))
-    theirs = simulate_fmu(str(fmu), stop_time=scenario.stop_time)
-    assert len(theirs) == len(ours)
-    np.testing.assert_allclose(theirs["time"], ours["time"], rtol=1e-11)
-    for mine, column in (("y[1]", "plant.y[1]"), ("y[2]", "plant.y[2]"), ("d[2]", "plant.d[2]"),
-                         ("tau[1]", "controller.tau[1]"), ("tau[2]", "controller.tau[2]"), ("e[2]", "controller.e[2]"),
-                         ("W_norm", "controller.W_norm"), ("y_d[1]", "trajectory.y_d[1]")):
-        tolerance = 0.01 * max(np.ptp(ours[column]), 1e-3)
-        assert np.max(np.abs(theirs[mine] - ours[column])) <= tolerance, mine
+def test_off_grid_host_steps_land_exactly(closed_loop, fmu_dir, tmp_path):
+    """Host points off the grid (1.5e-4 s, 3.7e-5 s): the last internal step is shorter and ends at
+    the host's point, where the trajectory FMU is: its outputs are those of the trajectory alone
+    simulated to the same points."""
+    sizes = [1.5e-4] * 40 + [3.7e-5] * 30
+    with FmpyInstance(closed_loop, tmp_path) as fmu:
+        fmu.initialize()
+        points = _step_through(fmu, sizes, outputs=("y_d[1]", "y_d[2]", "y[2]"))
+    with FmpyInstance(fmu_dir["TipTrajectory"], tmp_path) as alone:
+        alone.initialize()
+        reference = _step_through(alone, sizes, outputs=("y_d[1]", "y_d[2]"))
+    for (t, values), (t_alone, expected) in zip(points, reference):
+        assert t == t_alone
+        np.testing.assert_allclose(values[:2], expected, rtol=0, atol=1e-12)
+    assert abs(points[-1][1][2]) < 10 and np.ptp([v[2] for _, v in points]) > 0.0
 
 
-def test_container_parameters_reach_the_plant(gentle):
-    _, fmu = gentle
-    result = simulate_fmu(str(fmu), stop_time=100 * STEP, start_values={"alpha": 0.5},
+def test_state_rolls_back_exactly(closed_loop, tmp_path):
+    """fmi2GetFMUstate / fmi2SetFMUstate, and the serialized state set into another instance: the
+    same steps again give the same outputs bit for bit."""
+    sizes = [1e-3] * 5 + [2.5e-4] * 4
+    with FmpyInstance(closed_loop, tmp_path, "first") as fmu:
+        fmu.initialize()
+        _step_through(fmu, [1e-3] * 10)
+        state = fmu.slave.getFMUstate()
+        serialized = fmu.slave.serializeFMUstate(state)
+        first = _step_through(fmu, sizes, t=0.01)
+        fmu.slave.setFMUstate(state)
+        again = _step_through(fmu, sizes, t=0.01)
+        fmu.slave.freeFMUstate(state)
+    with FmpyInstance(closed_loop, tmp_path, "second") as other:
+        other.initialize()
+        restored = other.slave.deSerializeFMUstate(serialized)
+        other.slave.setFMUstate(restored)
+        other.slave.freeFMUstate(restored)
+        elsewhere = _step_through(other, sizes, t=0.01)
+    for (_, a), (_, b), (_, c) in zip(first, again, elsewhere):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)
+    assert not np.array_equal(first[0][1], first[-1][1])
+
+
+def test_divergence_is_a_discard_with_its_reason(fmu_dir, tmp_path):
+    """Lewis's law on case 1 under the Jacobi master diverges in its first steps (issue 16): the
+    nested discard reaches the host as fmi2Discard, its reason in the log; the FMU refuses to step
+    on, until an earlier state is set."""
+    scenario = make_scenario(1, "lewis", stop_time=STOP, step=STEP, master="jacobi")
+    fmu_path = write_container_fmu(scenario, fmu_dir, tmp_path / "Diverging.fmu")
+    with FmpyInstance(fmu_path, tmp_path) as fmu:
+        fmu.initialize()
+        start = fmu.slave.getFMUstate()
+        t = 0.0
+        with pytest.raises(FMICallException) as raised:
+            while t < STOP:
+                fmu.slave.doStep(t, 1e-3)
+                t += 1e-3
+        assert raised.value.status == fmi2Discard and t < 0.002
+        discards = [text for status, _, text in fmu.messages if status == fmi2Discard]
+        assert "the closed loop stopped at t = " in discards[-1] and "returned fmi2Discard from fmi2DoStep" in discards[-1]
+        assert "diverged" in discards[-1]
+        with pytest.raises(FMICallException) as again:
+            fmu.slave.doStep(t, 1e-3)
+        assert again.value.status == fmi2Discard and "set an earlier FMU state" in fmu.messages[-1][2]
+        fmu.slave.setFMUstate(start)
+        fmu.slave.freeFMUstate(start)
+        fmu.slave.doStep(0.0, 1e-5)                  # before the divergence: steps again
+
+
+def test_parameters_reach_the_plant(closed_loop):
+    result = simulate_fmu(str(closed_loop), stop_time=0.005, output_interval=1e-3, start_values={"alpha": 0.5},
                           output=["y[2]", "theta[2]", "d[2]"])
     # y = theta + alpha d / l with l = 0.5 m
-    np.testing.assert_allclose(result["y[2]"], result["theta[2]"] + 0.5 * result["d[2]"] / 0.5, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(result["y[2]"], result["theta[2]"] + 0.5 * result["d[2]"] / 0.5, rtol=1e-12,
+                               atol=1e-15)
     assert np.ptp(result["d[2]"]) > 0.0
 
 
-def test_closed_loop_fmu_passes_flexarm_check(gentle):
-    _, fmu = gentle
-    results = check_fmus([fmu], stop_time=40 * STEP)
+def test_step_control_cannot_be_packed(fmu_dir, tmp_path):
+    with pytest.raises(ConfigurationError, match="fixed step"):
+        write_container_fmu(_scenario(step_tolerance=1e-3), fmu_dir, tmp_path / "x.fmu")
+
+
+@pytest.mark.slow
+def test_closed_loop_fmu_passes_flexarm_check(closed_loop):
+    results = check_fmus([closed_loop], stop_time=0.004)
     assert passed(results), results
-    row = results[fmu]
-    assert row["validate"].status == row["fmi"].status == row["lifecycle"].status == row["simulate"].status == "ok"
-    assert row["var-step"].status == row["state"].status == "n/a"
+    row = results[closed_loop]
+    for check in ("validate", "fmi", "c-host", "simulate", "lifecycle", "var-step", "state"):
+        assert row[check].status == "ok", (check, row[check])
+
+
+@pytest.mark.slow
+def test_closed_loop_fmu_in_the_c_host(closed_loop, flexarm_run, tmp_path):
+    """Our loader starts Python in a host without it, and the nested FMUs run in that interpreter:
+    two runs (fmi2Reset between them) give the results of flexarm run."""
+    host = compile_c_host(tmp_path)
+    if host is None:
+        pytest.skip("no C compiler to build the test host")
+    unzip = tmp_path / "unzip"
+    zipfile.ZipFile(closed_loop).extractall(unzip)
+    md = read_model_description(str(closed_loop))
+    vrs = {v.name: v.valueReference for v in md.modelVariables}
+    result = run_c_host(host, unzip, md, 0.0, 1e-3, 20, 2, [], [vrs[name] for name in OUTPUTS], timeout=300)
+    assert result.returncode == 0, result.stderr
+    rows = host_rows(result)
+    assert len(rows) == 2 * 21
+    for run, t, *values in rows:
+        np.testing.assert_allclose(values, flexarm_run[round(t, 9)], rtol=0, atol=1e-9)
 
 
 def test_export_command(fmu_dir, tmp_path, capsys):
@@ -118,7 +213,8 @@ def test_export_command(fmu_dir, tmp_path, capsys):
     add_subcommand(parser.add_subparsers(dest="command"))
     fmus = next(iter(fmu_dir.values())).parent
     args = parser.parse_args(["export-fmu", "--case", "1", "--controller", "proposed", "--stop-time", "1",
-                              "--fmus", str(fmus), "--out", str(tmp_path / "ClosedLoop.fmu")])
+                              "--master", "gauss-seidel", "--fmus", str(fmus), "--out", str(tmp_path / "ClosedLoop.fmu")])
     assert args.handler(args) == 0
-    assert "internal step 6.10352e-05 s" in capsys.readouterr().out
-    assert float(read_model_description(str(tmp_path / "ClosedLoop.fmu")).defaultExperiment.stopTime) == 1.0
+    assert "master gauss-seidel, internal step 0.0001 s" in capsys.readouterr().out
+    md = read_model_description(str(tmp_path / "ClosedLoop.fmu"))
+    assert float(md.defaultExperiment.stopTime) == 1.0 and "master gauss-seidel" in md.description
