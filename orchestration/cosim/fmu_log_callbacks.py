@@ -24,7 +24,7 @@ import sys
 import types
 import weakref
 from ctypes import byref
-from typing import Callable, Dict, Optional
+from typing import Any, Callable, Dict, Optional
 
 from fmpy import calloc, free
 from fmpy.fmi2 import (
@@ -42,8 +42,9 @@ Logger = Callable[[Optional[int], bytes, int, bytes, bytes], None]
 ROUTING = "flexarm_fmu_log_routing"
 
 
-def _routing() -> types.ModuleType:
-    """The process's routing of log messages (module docstring), made on first use."""
+def _routing() -> Dict[str, Any]:
+    """The process's routing of log messages (module docstring), made on first use: the dispatcher,
+    the table {componentEnvironment: callbacks} and the numbering."""
     routing = sys.modules.get(ROUTING)
     if routing is None:
         routing = types.ModuleType(ROUTING, "FMU log messages by componentEnvironment (flexarm cosim.fmu_log_callbacks)")
@@ -57,10 +58,10 @@ def _routing() -> types.ModuleType:
             else:
                 target.logger(environment, instance_name, status, category, message)
 
-        routing.instances, routing.environments = instances, itertools.count(1)
-        routing.dispatch = fmi2CallbackLoggerTYPE(dispatch)
+        vars(routing).update(instances=instances, environments=itertools.count(1),
+                             dispatch=fmi2CallbackLoggerTYPE(dispatch))
         sys.modules[ROUTING] = routing
-    return routing
+    return vars(routing)
 
 
 class InstanceCallbacks:
@@ -73,14 +74,14 @@ class InstanceCallbacks:
     def __init__(self, logger: Logger):
         routing = _routing()
         self.logger = logger
-        self.environment = next(routing.environments)
+        self.environment = next(routing["environments"])
         self.functions = fmi2CallbackFunctions()
-        self.functions.logger = routing.dispatch
+        self.functions.logger = routing["dispatch"]
         self.functions.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self.functions.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self.functions.componentEnvironment = self.environment
         # Re-registers the dispatcher as the proxy's logger, should another caller have replaced it.
         addLoggerProxy(byref(self.functions))
         environment = self.environment
-        instances = routing.instances
+        instances = routing["instances"]
         instances[environment] = weakref.ref(self, lambda _: instances.pop(environment, None))

@@ -104,10 +104,11 @@ def _declarations(plan: SystemPlan) -> List[Dict[str, Any]]:
     outputs, parameters = _exposed(plan)
     groups: Dict[Tuple[str, str], List[Tuple[ModelVariable, Any]]] = {}
     causality: Dict[Tuple[str, str], str] = {}
-    for instance, variable, *start in [*outputs, *parameters]:
+    exposed = [(i, v, None, "output") for i, v in outputs] + [(i, v, s, "parameter") for i, v, s in parameters]
+    for instance, variable, start, kind in exposed:
         key = (instance, _base(variable.name))
-        groups.setdefault(key, []).append((variable, start[0] if start else None))
-        causality[key] = "parameter" if start else "output"
+        groups.setdefault(key, []).append((variable, start))
+        causality[key] = kind
     declarations, names = [], set()
     for (instance, base), elements in groups.items():
         shape = [] if elements[0][0].name == base else [len(elements)]

@@ -30,8 +30,8 @@ so give ``--stop-time`` for a quick check.
 A run the FMU itself stops with fmi2Discard and a reason in its log (`cosim.stopped_by_discard`:
 the paper's scenarios diverge with the paper's gains) ends a check that steps, which then passes
 with the detail "stopped by fmi2Discard at t = ...: <the FMU's message>", the rows before the stop
-checked as usual (finite outputs). fmpy 0.3.32's container returns a nested discard as fmi2Error:
-the detail names the nested FMU and says so. Any other failed step (fmi2Error, fmi2Fatal, a discard
+checked as usual (finite outputs); the closed-loop FMU discards a step its nested FMUs discard and
+quotes their reason. Any other failed step (fmi2Error, fmi2Fatal, a discard
 without a reason) fails the check; ``flexarm check`` lists the stops below the table.
 
 The checks run the FMUs in this process (fmpy) and in child processes (the C host).

@@ -32,7 +32,6 @@ from flexarm.orchestration.interop.c_host import (
 )
 from flexarm.orchestration.interop.check.fmi_rules import model_description_problems
 from flexarm.orchestration.interop.check.harness import (
-    CONTAINER_CONFIGURATION,
     FmpyInstance,
     changed_value,
     default_experiment,
@@ -75,11 +74,6 @@ class Subject:
     def instance(self, name: str) -> FmpyInstance:
         return FmpyInstance(self.path, self.work_dir, name)
 
-    @property
-    def is_container(self) -> bool:
-        with zipfile.ZipFile(self.path) as archive:
-            return CONTAINER_CONFIGURATION in archive.namelist()
-
 
 def check_validate(subject: Subject) -> Result:
     problems = validate_fmu(str(subject.path))
@@ -90,7 +84,7 @@ def check_validate(subject: Subject) -> Result:
 
 def check_fmi(subject: Subject) -> Result:
     with zipfile.ZipFile(subject.path) as archive:
-        problems = model_description_problems(archive.read("modelDescription.xml"), subject.is_container)
+        problems = model_description_problems(archive.read("modelDescription.xml"))
     if problems:
         raise CheckFailed("; ".join(problems))
     return Result(OK)
@@ -112,7 +106,7 @@ def check_c_host(subject: Subject) -> Result:
         time, status = host_stop(result)
         if rows.size and rows[-1, 0] > 0:
             raise CheckFailed(f"the run after fmi2Reset stopped at t = {time:g} s, the first run did not")
-        raise StoppedByDiscard(discard_stop(status, host_log(result), time, subject.is_container))
+        raise StoppedByDiscard(discard_stop(status, host_log(result), time))
     first, second = rows[rows[:, 0] == 0, 1:], rows[rows[:, 0] == 1, 1:]
     if len(first) != SHORT_RUN_STEPS + 1 or not np.array_equal(first, second):
         raise CheckFailed("the run after fmi2Reset differs from the first run")
@@ -147,13 +141,13 @@ def check_simulate(subject: Subject) -> Result:
         try:
             result = simulate_fmu(str(fmu.unzip_dir), stop_time=stop, model_description=subject.md,
                                   fmu_instance=fmu.slave, terminate=False, step_finished=step_finished)
-        except FMICallException as error:   # the container's fmi2Error of a nested discard, or a failure
-            stopped = discard_stop(error.status, fmu.log_since(progress["mark"]), progress["time"], fmu.is_container)
+        except FMICallException as error:   # a discard fmpy raises, or a failure
+            stopped = discard_stop(error.status, fmu.log_since(progress["mark"]), progress["time"])
             result = progress["recorder"].result() if progress["recorder"] is not None else None
         else:
             end = float(result["time"][-1])
             if not math.isclose(end, stop, rel_tol=1e-9, abs_tol=1e-12):   # fmpy ends a run at a discarded step
-                stopped = discard_stop(DISCARD, fmu.log_since(progress["mark"]), end, fmu.is_container)
+                stopped = discard_stop(DISCARD, fmu.log_since(progress["mark"]), end)
     names = [v.name for v in real_outputs(subject.md)]
     if result is not None and names:
         require_finite(np.array([result[name] for name in names], dtype=float).T, result["time"])

@@ -19,7 +19,7 @@ _INITIAL = {
 }
 
 
-def model_description_problems(xml: bytes, container: bool = False) -> List[str]:
+def model_description_problems(xml: bytes) -> List[str]:
     """FMI 2.0 rules fmpy's validation does not check, and the project's policy, on a modelDescription:
 
     * every legal causality/variability/initial combination (FMI 2.0 section 2.2.7), a start value
@@ -32,8 +32,7 @@ def model_description_problems(xml: bytes, container: bool = False) -> List[str]
       dependencies on knowns (inputs, parameters, variables with a start value);
     * description, author, license, version, generationTool and generationDateAndTime are filled;
       a DefaultExperiment with stepSize and stopTime;
-    * canHandleVariableCommunicationStepSize is true, except for a `container` FMU (fixed internal
-      step), which must declare false.
+    * canHandleVariableCommunicationStepSize is true.
     """
     problems: List[str] = []
     root = ET.fromstring(xml)
@@ -46,10 +45,8 @@ def model_description_problems(xml: bytes, container: bool = False) -> List[str]
     cosim = root.find("CoSimulation")
     if cosim is None:
         return problems + ["no CoSimulation element"]
-    variable_steps = cosim.get("canHandleVariableCommunicationStepSize") == "true"
-    if variable_steps == container:
-        problems.append(f"canHandleVariableCommunicationStepSize must be {'false' if container else 'true'}"
-                        + (" for a container with a fixed internal step" if container else ""))
+    if cosim.get("canHandleVariableCommunicationStepSize") != "true":
+        problems.append("canHandleVariableCommunicationStepSize must be true")
 
     units = {u.get("name"): {d.get("name") for d in u.findall("DisplayUnit")}
              for u in root.findall("UnitDefinitions/Unit")}

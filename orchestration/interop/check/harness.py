@@ -19,9 +19,6 @@ from flexarm.orchestration.cosim.fmu_log_callbacks import InstanceCallbacks
 from flexarm.orchestration.cosim.stopped_by_discard import Log, StoppedByDiscard, discard_stop
 from flexarm.orchestration.errors import CheckFailed
 
-#: An archive holding this file is an fmpy container FMU, which steps with a fixed internal step.
-CONTAINER_CONFIGURATION = "resources/container.json"
-
 
 class FmpyInstance:
     """One instantiated co-simulation slave of an FMU, extracted into `work_dir`, recording its log.
@@ -39,7 +36,6 @@ class FmpyInstance:
                                modelIdentifier=self.model_description.coSimulation.modelIdentifier,
                                instanceName=instance_name)
         self.slave.instantiate(loggingOn=logging_on, callbacks=self._callbacks.functions)
-        self.is_container = (self.unzip_dir / CONTAINER_CONFIGURATION).is_file()
 
     def __enter__(self) -> "FmpyInstance":
         return self
@@ -64,7 +60,7 @@ class FmpyInstance:
         try:
             self.slave.doStep(t, h)
         except FMICallException as error:
-            raise StoppedByDiscard(discard_stop(error.status, self.log_since(mark), t, self.is_container)) from None
+            raise StoppedByDiscard(discard_stop(error.status, self.log_since(mark), t)) from None
 
     def vr(self, name: str) -> int:
         return next(v.valueReference for v in self.model_description.modelVariables if v.name == name)

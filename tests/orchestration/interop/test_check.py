@@ -165,28 +165,20 @@ def test_every_closed_loop_fmu_and_ssp_passes(closed_loop):
 
 
 def test_a_diverging_paper_case_passes_stopped_by_its_discard(closed_loop):
-    """Lewis's weights diverge in the first millisecond of case 1: the controller discards its step
-    and says why; the closed-loop FMU (whose container returns the discard as fmi2Error) and the
-    SSP package pass, and the report says where and why they stopped."""
+    """Lewis's weights diverge in the first millisecond of case 1 under fmpy's SSP master: the
+    controller discards its step and says why, and the SSP package passes, the report saying where
+    and why it stopped. The closed-loop FMU runs the implicit master, which carries the loop past
+    that point (issue 16): its checks pass without a stop (its discards: test_container)."""
     fmu, ssp = closed_loop["ClosedLoop_case1_lewis_alpha1.fmu"], closed_loop["case1_lewis_alpha1.ssp"]
     results = check_fmus([fmu, ssp], stop_time=0.002)
     report = format_report(results)
     assert passed(results), report
     row = results[fmu]
     assert {row[name].status for name in ("validate", "fmi", "simulate", "lifecycle")} == {OK}, report
-    for name in ("c-host", "simulate", "lifecycle"):
-        if row[name].status == SKIP:
-            continue
-        stop = row[name].stop
-        assert (stop.instance, stop.container) == ("controller", True), report
-        assert 0.0 < stop.time < 0.001 and "the NN weights diverged" in stop.reason
-        assert row[name].detail.startswith("stopped by fmi2Discard of nested FMU controller (fmpy ")
-        assert "container returns it as fmi2Error) at t = " in row[name].detail
+    assert all(row[name].stop is None for name in ("c-host", "simulate", "lifecycle")), report
     stop = results[ssp]["simulate"].stop
-    assert (stop.instance, stop.container) == ("controller", False) and 0.0 < stop.time < 0.001
+    assert stop.instance == "controller" and 0.0 < stop.time < 0.001
     assert f"{ssp.name} simulate: ok: stopped by fmi2Discard of controller at t = " in report
-    assert f"{fmu.name} c-host, simulate, lifecycle: ok: stopped by fmi2Discard" in report or \
-        row["c-host"].status == SKIP
 
 
 def test_a_discard_with_its_reason_passes_other_failed_steps_fail(failing_fmus):
@@ -215,27 +207,11 @@ def test_a_discard_with_its_reason_passes_other_failed_steps_fail(failing_fmus):
                failing_fmus["LoggedDiscard"]]["c-host"].status == SKIP
 
 
-def _container_call(instance, status, time=0.5):
-    return (3 if status != "fmi2OK" else 0,
-            f"[{instance}] fmi2DoStep(currentCommunicationPoint={time}, communicationStepSize=0.25, "
-            f"noSetFMUStatePriorToCurrentPoint=1) -> {status}")
-
-
-def test_nested_discards_in_a_container_log():
-    """fmpy's container returns a nested discard as fmi2Error: its log tells it from a nested error."""
-    reason = (3, "diverged at t = 0.75 s")
-    discarded = [_container_call("trajectory", "fmi2OK"), reason, _container_call("plant", "fmi2Discard")]
-    assert discard_stop(3, discarded, 0.0, container=True) == Stop(0.5, "diverged at t = 0.75 s", "plant", True)
+def test_a_discard_needs_its_reason():
     with pytest.raises(StepFailed, match="fmi2DoStep returned fmi2Error; the FMU logged: diverged"):
-        discard_stop(3, discarded, 0.0, container=False)            # an FMU that is no container
-    failed = [reason, _container_call("controller", "fmi2Error"), _container_call("plant", "fmi2Discard")]
-    with pytest.raises(StepFailed, match="returned fmi2Error"):
-        discard_stop(3, failed, 0.0, container=True)
-    silent = [_container_call("trajectory", "fmi2OK"), _container_call("plant", "fmi2Discard")]
-    with pytest.raises(StepFailed, match="nested FMU plant returned fmi2Discard without a reason"):
-        discard_stop(3, silent, 0.0, container=True)
-    with pytest.raises(StepFailed, match="returned fmi2Fatal"):
-        discard_stop(4, discarded, 0.0, container=True)
+        discard_stop(3, [(3, "diverged at t = 0.75 s")], 0.0)
+    with pytest.raises(StepFailed, match="without a reason"):
+        discard_stop(2, [(0, "stepping")], 0.0)
     assert discard_stop(2, [(1, "a warning"), (2, "left its range")], 0.25) == Stop(0.25, "left its range")
 
 
