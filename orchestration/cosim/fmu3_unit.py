@@ -23,8 +23,8 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Error, fmi3Fatal, fmi3Float64
 from fmpy.model_description import ModelDescription, ModelVariable
 
-from flexarm.orchestration.cosim.fmi3_elements import ElementView, start_values
-from flexarm.orchestration.cosim.fmu_unit import FmuUnit, status_name
+from .fmi3_elements import ElementView, start_values
+from .fmu_unit import FmuUnit, status_name
 
 #: fmpy's getter and setter name of each element type.
 _ACCESS = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
@@ -87,8 +87,8 @@ class Fmu3Unit(FmuUnit):
             setter = getattr(self.slave3, f"set{type_name}")
             self.call(f"fmi3Set{type_name} of {self.view.arrays[vr].name}", setter, [vr], self._images[vr])
 
-    def initialize(self, start_time: float, stop_time: float) -> None:
-        """fmi3EnterInitializationMode (start and stop time), fmi3ExitInitializationMode."""
+    def initialize(self, start_time: float, stop_time: Optional[float]) -> None:
+        """fmi3EnterInitializationMode (start and stop time; None: no stop time), fmi3ExitInitializationMode."""
         self.call("fmi3EnterInitializationMode", self.slave3.enterInitializationMode, startTime=start_time,
                   stopTime=stop_time)
         self.call("fmi3ExitInitializationMode", self.slave3.exitInitializationMode)

@@ -11,8 +11,8 @@ from typing import Dict, Optional, Set
 from fmpy import read_model_description
 from fmpy.model_description import ModelDescription, ModelVariable
 
-from flexarm.orchestration.cosim.fmi3_elements import element_view
-from flexarm.orchestration.errors import ConfigurationError
+from ..errors import ConfigurationError
+from .fmi3_elements import element_view
 
 
 def read_description(instance: str, path: Path) -> ModelDescription:

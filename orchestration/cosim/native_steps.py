@@ -21,7 +21,7 @@ from typing import Optional, Sequence, Tuple
 
 from fmpy.fmi1 import FMICallException
 
-from flexarm.fmus import c_compiler
+from ...fmus import c_compiler
 
 SOURCE_DIR = Path(__file__).resolve().parent / "native"
 SOURCES = [SOURCE_DIR / "gauss_seidel.c"]

@@ -181,8 +181,9 @@ def compile_loader(work_dir: Path, source: Path = LOADER_SOURCE, wrapper: str = 
     return output
 
 
-def _slave_script(model: str, module: str) -> str:
-    """The script pythonfmu instantiates: a subclass (deepest in the hierarchy, same name) of the model.
+def _slave_script(model: str, package_module: str) -> str:
+    """The script pythonfmu instantiates: a subclass (deepest in the hierarchy, same name) of the model,
+    class `model` of `package_module` (a module of the FMU's package copy).
 
     If the FMU's package is already imported from a directory that no longer exists, it is imported
     again from this copy.
@@ -192,7 +193,7 @@ def _slave_script(model: str, module: str) -> str:
     namespace is freed and the next instantiation crashes. The script therefore adds one reference per
     execution.
     """
-    return (script_head(model, module) +
+    return (script_head(model, package_module) +
             "# pythonfmu's binary releases one reference to this namespace per instantiation: provide it.\n"
             '_namespace_references = globals().setdefault("_namespace_references", [])\n'
             "_namespace_references.append(globals())\n\n\n"
@@ -200,11 +201,10 @@ def _slave_script(model: str, module: str) -> str:
             f'    """{model} as packaged in this FMU."""\n')
 
 
-def script_head(model: str, module: str) -> str:
+def script_head(model: str, package_module: str) -> str:
     """The start of an FMU's slave script: docstring, a fresh import of the FMU's package if a copy
-    imported before was removed, and the model class imported as ``_Model``."""
-    package = package_name(model)
-    package_module = package + module[len(FMUS_PACKAGE):]
+    imported before was removed, and the model class of `package_module` imported as ``_Model``."""
+    package = package_module.split(".")[0]
     return (f'"""FMU entry point of {model}."""\n'
             "import os\nimport sys\n\n"
             "# A copy of this FMU extracted elsewhere may have been imported into this interpreter and its\n"
@@ -217,8 +217,8 @@ def script_head(model: str, module: str) -> str:
             f"from {package_module} import {model} as _Model\n\n")
 
 
-def _module_file(package_dir: Path, module: str) -> Path:
-    relative = Path(*module[len(FMUS_PACKAGE) + 1:].split("."))
+def _module_file(package_dir: Path, package_module: str) -> Path:
+    relative = Path(*package_module.split(".")[1:])
     return package_dir / relative.with_suffix(".py")
 
 
@@ -267,36 +267,65 @@ def build_fmu(model: str, module: str, out_dir: Path, loader: Optional[Path],
     `loader` is the compiled loader library, or None to keep pythonfmu's binary.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
-    package = package_name(model)
+    return assemble_fmu(model, fmus_package_module(model, module), fmus_package_files(module, extra_modules),
+                        out_dir / f"{model}.fmu", loader, prepare=add_native_libraries(module))
+
+
+def assemble_fmu(model: str, package_module: str, files: Mapping[str, Path], target: Path, loader: Optional[Path],
+                 resources: Sequence[Path] = (), prepare: Optional[Callable[[Path], None]] = None) -> Path:
+    """Write the FMU `target` of class `model` of `package_module`, a module of the package copy
+    made of `files` (path inside the copy -> source file; the copy's name is the first part of
+    `package_module`), with the files and folders `resources` added to its resources and, after
+    the copy is laid out, ``prepare(package_dir)``; returns `target`."""
+    package = package_module.split(".")[0]
     with tempfile.TemporaryDirectory(prefix="flexarm_build_") as work:
         work_dir = Path(work)
-        package_dir = copy_package(work_dir, model, module, extra_modules)
+        package_dir = copy_package(work_dir, model, package_module, files, prepare)
         script = work_dir / f"flexarm_{model}_slave.py"
-        script.write_text(_slave_script(model, module))
+        script.write_text(_slave_script(model, package_module))
         raw = work_dir / "raw" / f"{model}.fmu"
         try:
-            FmuBuilder.build_FMU(script, dest=raw, project_files=[package_dir])
+            FmuBuilder.build_FMU(script, dest=raw, project_files=[package_dir, *resources])
         finally:
             if str(work_dir) in sys.path:
                 sys.path.remove(str(work_dir))
             forget_modules(package, script.stem)
-        target = out_dir / f"{model}.fmu"
-        _finish_archive(raw, target, model, loader)
-    return target
+        _finish_archive(raw, Path(target), model, loader)
+    return Path(target)
 
 
-def copy_package(work_dir: Path, model: str, module: str, extra_modules: Mapping[str, Path] = {}) -> Path:
-    """The FMU's copy of the ``fmus`` package (what `model` carries, see `carried_parts`, and its
-    compiled native libraries) in `work_dir`; BuildError if `module` does not exist."""
-    package_dir = work_dir / package_name(model)
-    for relative, source in {**carried_parts(module, extra_modules), **extra_modules}.items():
+def copy_package(work_dir: Path, model: str, package_module: str, files: Mapping[str, Path],
+                 prepare: Optional[Callable[[Path], None]] = None) -> Path:
+    """The FMU's package copy in `work_dir`, named by the first part of `package_module`, made of
+    `files` (path inside the copy -> source file), then ``prepare(package_dir)``; BuildError if
+    `package_module` is not in it."""
+    package_dir = work_dir / package_module.split(".")[0]
+    for relative, source in files.items():
         (package_dir / relative).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(source, package_dir / relative)
-    if not _module_file(package_dir, module).is_file():
-        raise BuildError(f"{model}: module {module} does not exist")
-    _add_plant_library(package_dir, module)
-    _add_controller_library(package_dir, module)
+    if not _module_file(package_dir, package_module).is_file():
+        raise BuildError(f"{model}: module {package_module} does not exist in its package copy")
+    if prepare is not None:
+        prepare(package_dir)
     return package_dir
+
+
+def fmus_package_module(model: str, module: str) -> str:
+    """The name of `module` (of flexarm.fmus) in the package copy of `model`'s FMU."""
+    return package_name(model) + module[len(FMUS_PACKAGE):]
+
+
+def fmus_package_files(module: str, extra_modules: Mapping[str, Path] = {}) -> Dict[str, Path]:
+    """The files of the flexarm.fmus copy an FMU of `module` carries (`carried_parts`), and `extra_modules`."""
+    return {**carried_parts(module, extra_modules), **extra_modules}
+
+
+def add_native_libraries(module: str) -> Callable[[Path], None]:
+    """What puts the compiled libraries the FMU of `module` runs into its package copy."""
+    def add(package_dir: Path) -> None:
+        _add_plant_library(package_dir, module)
+        _add_controller_library(package_dir, module)
+    return add
 
 
 def _add_plant_library(package_dir: Path, module: str) -> None:

@@ -33,9 +33,12 @@ from flexarm.orchestration.packaging.build import (
     LOADER_DIR,
     PYTHON_SETTINGS,
     REQUIREMENTS,
+    add_native_libraries,
     build_registry,
     compile_loader,
     copy_package,
+    fmus_package_files,
+    fmus_package_module,
     forget_modules,
     package_name,
     python_settings,
@@ -57,7 +60,7 @@ FMI3_FOLDER = "fmi3"
 
 def fmi3_slave_script(model: str, module: str) -> str:
     """The script pythonfmu3's binary imports: the model class with the FMI 3.0 entry points first."""
-    return (script_head(model, module) +
+    return (script_head(model, fmus_package_module(model, module)) +
             f"from {package_name(model)}.base.fmi3_slave import Fmi3Slave\n\n\n"
             f"class {model}(Fmi3Slave, _Model):\n"
             f'    """{model} as packaged in this FMI 3.0 FMU."""\n')
@@ -92,7 +95,8 @@ def build_fmu3(model: str, module: str, out_dir: Path, loader: Optional[Path]) -
         raise BuildError(f"pythonfmu3 {pythonfmu3.__version__} has no binary for {PLATFORM}")
     with tempfile.TemporaryDirectory(prefix="flexarm_build3_") as work:
         work_dir = Path(work)
-        package_dir = copy_package(work_dir, model, module)
+        package_dir = copy_package(work_dir, model, fmus_package_module(model, module), fmus_package_files(module),
+                                   add_native_libraries(module))
         # not the FMI 2.0 script's name: both may run in one process, each imports its own
         script = work_dir / f"flexarm_{model}_fmi3_slave.py"
         script.write_text(fmi3_slave_script(model, module))
