@@ -5,6 +5,7 @@ plain Python (``laws``, ``integrator.integrate_weights``; the same equations and
 The library ``native/libflexarm_controller.so`` is looked up as `fmus.c_compiler.SharedLibrary` describes
 (bundled by ``flexarm build`` into the controller FMUs, else compiled once into a cache); without it the
 Python twins are used. `compiled` gives a law's C evaluation, with the methods of the law it mirrors.
+The controller FMUs' whole communication step is C too (``native/controller_step.c``, see `native_step`).
 """
 import ctypes
 from pathlib import Path
@@ -17,7 +18,7 @@ from .laws import LewisLaw, ProposedLaw
 from .nn import N_JOINTS
 
 SOURCE_DIR = Path(__file__).resolve().parent / "native"
-SOURCES = (SOURCE_DIR / "nn_laws.c",)
+SOURCES = (SOURCE_DIR / "nn_laws.c", SOURCE_DIR / "controller_step.c")
 HEADERS = (SOURCE_DIR / "nn_laws.h",)
 LIBRARY_NAME = "libflexarm_controller" + c_compiler.LIBRARY_SUFFIX
 NN_PROPOSED, NN_LEWIS = 0, 1

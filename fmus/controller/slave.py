@@ -4,8 +4,9 @@ Both read the arm's redefined tip angles y and rates y_dot and the desired traje
 joint torques. The torque has direct feedthrough: it is computed whenever it is read, from the
 weights at the current communication point and the inputs as currently set. The weights are the
 controller's continuous states; ``fmi2DoStep`` integrates their tuning ODE over the step with the
-inputs held at the values set before the call (see :mod:`.integrator`). The torque and the step run in C
-(:mod:`.native_library`) when the controller's library is available, else in the plain-Python twins.
+inputs held at the values set before the call (see :mod:`.integrator`). With the controller's library the
+whole step and the torque run in C (:mod:`.native_step`), which the FMU's loader also calls directly;
+without it, in the plain-Python twins.
 """
 
 from typing import Any, Dict, Optional, Tuple
@@ -14,9 +15,9 @@ import numpy as np
 from pythonfmu.enums import Fmi2Status
 
 from ..base import FlexarmSlave
-from . import native_library
 from .integrator import DEFAULT_MAX_SUBSTEP, integrate_weights
 from .laws import LewisLaw, NNTuningLaw, ProposedLaw
+from .native_step import COMPUTED, OK, ControllerStep
 
 _INPUTS = ("y", "y_dot", "y_d", "y_d_dot", "y_d_ddot")
 
@@ -61,9 +62,10 @@ class _NNControllerSlave(FlexarmSlave):
         self.declare("V_norm", "output", unit="1",
                      description="Frobenius norm of the input-to-hidden weights V")
         self.law: Optional[NNTuningLaw] = None
-        #: The law's C evaluation (native_library.CompiledLaw), when the controller library exists.
-        self.native: Optional[native_library.CompiledLaw] = None
+        #: The step and the torque in C for the law and weights in use, when the controller library exists.
+        self.native: Optional[ControllerStep] = None
         self.weights: Optional[np.ndarray] = None
+        self._built_for: Optional[bytes] = None   # parameter_key() of the law in use
         self._torque_key: Optional[bytes] = None
         self._torque: Optional[np.ndarray] = None
 
@@ -91,56 +93,89 @@ class _NNControllerSlave(FlexarmSlave):
                 self.y_d_ddot.copy())
 
     def _torque_at(self, index: Tuple[int, ...]) -> float:
-        """Element of the torque for the current inputs and weights. Both elements are computed at
-        once and kept until an input or the weights change (a host reads them one by one)."""
+        """Element of the torque for the current inputs and weights: in C into the output (as the FMU's
+        loader computes it), else in Python, both elements at once, kept until an input or the weights
+        change (a host reads them one by one)."""
         law, weights = self._law_and_weights()
         if self.law is None:                 # before initialization the parameters may still change
             return law.torque(weights, *self._controller_inputs())[index]
+        if self.native is not None:
+            self.native.refresh()
+            return self.tau[index]
         key = np.concatenate((self.y, self.y_dot, self.y_d, self.y_d_dot, self.y_d_ddot, weights)).tobytes()
         torque = self._torque
         if key != self._torque_key or torque is None:
-            torque = (self.native or law).torque(weights, *self._controller_inputs())
+            torque = law.torque(weights, *self._controller_inputs())
             self._torque_key, self._torque = key, torque
         return torque[index]
 
     def _error_at(self, index: Tuple[int, ...]) -> float:
         return self.y_d[index] - self.y[index]
 
-    def _use_law(self, law: Optional[NNTuningLaw]) -> None:
-        """Make `law` (None: no law yet) the law in use, with its C evaluation when the library exists."""
-        self.law, self._torque_key = law, None
-        self.native = None if law is None else native_library.compiled(law)
+    def _use_law(self, law: Optional[NNTuningLaw], weights: Optional[np.ndarray] = None) -> None:
+        """Make `law` (None: no law yet) and the weight vector `weights` the ones in use, stepped in C
+        (by the slave and by the FMU's loader) when the library exists."""
+        self.law, self.weights, self._torque_key = law, weights, None
+        self._built_for = None if law is None else self.parameter_key()
+        self.native = None if law is None or weights is None else ControllerStep.create(self, law, weights)
+        if self.native is None:
+            self.use_native(None)
+        else:
+            step, refresh = self.native.native_functions()
+            self.use_native(step, refresh, computed=COMPUTED)
 
     def on_initialize(self) -> None:
         self._use_law(None)  # built afresh: on_initialize runs again when parameters change
-        law, self.weights = self._law_and_weights()
-        self._use_law(law)
-        self.W_norm, self.V_norm = law.weight_norms(self.weights)
+        self._use_law(*self._law_and_weights())
+        self._publish_norms()
+
+    def _publish_norms(self) -> None:
+        """The outputs W_norm and V_norm of the weights in use."""
+        if self.native is not None:
+            self.native.publish()
+        else:
+            law, weights = self._law_and_weights()
+            self.W_norm, self.V_norm = law.weight_norms(weights)
 
     def advance(self, t: float, h: float) -> bool:
+        native = self.native
+        if native is not None:
+            if native.step(h) != OK:
+                return self._diverged(t)
+            native.commit()
+            return True
         law, weights = self._law_and_weights()
-        inputs = self._controller_inputs()
-        if self.native is not None:
-            stepped = self.native.integrate(weights, h, inputs, self.max_substep)
-        else:
-            stepped = integrate_weights(law, weights, h, inputs, self.max_substep)
+        stepped = integrate_weights(law, weights, h, self._controller_inputs(), self.max_substep)
         if stepped is None:
-            self.log(f"{type(self).__name__}: the NN weights diverged in the step from t = {t!r} s "
-                     f"(step discarded, weights kept at t = {t!r} s)", Fmi2Status.discard)
-            return False
+            return self._diverged(t)
         self.weights = stepped
-        self.W_norm, self.V_norm = law.weight_norms(stepped)
+        self._publish_norms()
         return True
+
+    def _diverged(self, t: float) -> bool:
+        self.log(f"{type(self).__name__}: the NN weights diverged in the step from t = {t!r} s "
+                 f"(step discarded, weights kept at t = {t!r} s)", Fmi2Status.discard)
+        return False
 
     # ---- FMU state: the weight vector (the law holds nothing but the parameters) -----------------------
     def internal_state(self) -> Dict[str, Any]:
         return {} if self.law is None else dict(weights=self.weights)
 
     def restore_internal_state(self, state: Dict[str, Any]) -> None:
+        """The law (and its C step) is kept when the restored parameters are those it was built for (a
+        master rolling back to its own earlier state), the weights restored into its weight vector;
+        else both are built for the restored parameters."""
+        if not state:
+            self._use_law(None)
+            return
+        weights = np.array(state["weights"], dtype=float)
+        if (self.law is not None and self.weights is not None and self._built_for == self.parameter_key()
+                and self.weights.shape == weights.shape):
+            self.weights[:] = weights
+            self._torque_key = None
+            return
         self._use_law(None)
-        if state:
-            self._use_law(self._law_and_weights()[0])
-            self.weights = np.array(state["weights"], dtype=float)
+        self._use_law(self._law_and_weights()[0], weights)
 
 
 class NNTipController(_NNControllerSlave):

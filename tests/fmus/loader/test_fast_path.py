@@ -1,10 +1,12 @@
 """The loader's fast path: fmi2GetReal, fmi2SetReal and fmi2DoStep answered in C from the slave's buffer.
 
 Through fmpy on the project's FMUs and the demo FMU: the fast path answers the calls of a
-communication step (the loader's counters say so), gives the same results bit for bit as the Python
-path (FLEXARM_NO_FAST_PATH=1) on a short co-simulation, and leaves every rule to Python: a value
-Python refuses, a bad step, a parameter, a call out of Step Mode go to Python, which logs and refuses
-them with fmi2Error, and nothing changes. What the fast path writes is what Python reads.
+communication step of the plant and of both controllers, their direct-feedthrough torque included
+(the loader's counters say so), gives the same results bit for bit as the Python path
+(FLEXARM_NO_FAST_PATH=1) on short co-simulations and across FMU state rollbacks, and leaves every
+rule to Python: a value Python refuses, a bad step, a step Python discards, a parameter, a call out
+of Step Mode go to Python, which logs and refuses them, and nothing changes. What the fast path
+writes is what Python reads.
 """
 import ctypes
 import math
@@ -18,6 +20,7 @@ from flexarm.orchestration.engines.scenarios import make_scenario
 
 FMI_ERROR, FMI_DISCARD = 3, 2
 H = 1e-3
+CONTROLLERS = ("NNTipController", "LewisNNController")
 
 
 def _served(fmu: FmpyInstance):
@@ -34,6 +37,10 @@ def _outputs(fmu: FmpyInstance):
             if v.causality == "output" and v.type == "Real"]
 
 
+def _inputs(fmu: FmpyInstance):
+    return [v.valueReference for v in fmu.model_description.modelVariables if v.causality == "input"]
+
+
 def _errors(fmu: FmpyInstance, mark: int):
     return [text for status, text in fmu.log_since(mark) if status == FMI_ERROR]
 
@@ -47,15 +54,19 @@ def test_the_calls_of_a_step_are_served_without_python(fmu_dir, tmp_path):
             arm.slave.doStep(k * H, H)
             arm.slave.getReal(outputs)
         assert _served(arm) == (20, 20, 20)
-    with FmpyInstance(fmu_dir["NNTipController"], tmp_path, "controller") as controller:
+
+
+@pytest.mark.parametrize("model", CONTROLLERS)
+def test_a_controller_step_and_its_torque_are_served_without_python(fmu_dir, tmp_path, model):
+    with FmpyInstance(fmu_dir[model], tmp_path, "controller") as controller:
         controller.initialize()
-        inputs = [v.valueReference for v in controller.model_description.modelVariables if v.causality == "input"]
+        inputs, outputs = _inputs(controller), _outputs(controller)
         for k in range(5):
-            controller.slave.setReal(inputs, [0.01 * k] * len(inputs))
-            controller.slave.doStep(k * H, H)                      # the controller steps in Python
+            controller.slave.setReal(inputs, [0.01 * (k + 1)] * len(inputs))
+            controller.slave.getReal(outputs)      # tau and e: direct feedthrough, computed in C when read
+            controller.slave.doStep(k * H, H)      # the weights' RK4 substeps in C
             controller.slave.getReal([controller.vr("W_norm")])
-            controller.slave.getReal([controller.vr("tau[1]")])    # computed by a Python getter
-        assert _served(controller) == (5, 5, 0)
+        assert _served(controller) == (10, 5, 5)
 
 
 def test_without_the_fast_path_python_answers_every_call(fmu_dir, tmp_path, monkeypatch):
@@ -68,14 +79,18 @@ def test_without_the_fast_path_python_answers_every_call(fmu_dir, tmp_path, monk
         assert _served(arm) == (0, 0, 0)
 
 
-@pytest.mark.parametrize("case, alpha, master, stop_time, status", [
-    (1, 0.0, "gauss-seidel", 0.02, "completed"), (2, 0.0, "gauss-seidel", 0.02, "completed"),
-    (1, 0.0, "implicit", 0.01, "completed"),        # rolls the FMUs back with their states
-    (1, 1.0, "gauss-seidel", 0.05, "diverged"),     # the plant discards a step near t = 42 ms
+@pytest.mark.parametrize("case, controller, alpha, master, step, stop_time, status", [
+    (1, "proposed", 0.0, "gauss-seidel", 1e-4, 0.02, "completed"),
+    (2, "proposed", 0.0, "gauss-seidel", 1e-4, 0.02, "completed"),
+    (1, "proposed", 0.0, "implicit", 1e-4, 0.01, "completed"),     # rolls the FMUs back with their states
+    (1, "proposed", 1.0, "gauss-seidel", 1e-4, 0.05, "diverged"),  # the plant discards a step near t = 42 ms
+    (1, "lewis", 0.0, "gauss-seidel", 2e-6, 0.003, "completed"),   # Gauss-Seidel needs steps below 4.2e-6 s
+    (2, "lewis", 1.0, "implicit", 1e-4, 0.01, "completed"),
 ])
-def test_fast_and_python_paths_give_the_same_run_bit_for_bit(fmu_dir, tmp_path, monkeypatch, case, alpha, master,
-                                                             stop_time, status):
-    scenario = make_scenario(case, "proposed", alpha, master=master, stop_time=stop_time, output_interval=1e-4)
+def test_fast_and_python_paths_give_the_same_run_bit_for_bit(fmu_dir, tmp_path, monkeypatch, case, controller, alpha,
+                                                             master, step, stop_time, status):
+    scenario = make_scenario(case, controller, alpha, master=master, step=step, stop_time=stop_time,
+                             output_interval=1e-4)
     fast = run_scenario(scenario, tmp_path / "fast", fmus=fmu_dir)
     monkeypatch.setenv("FLEXARM_NO_FAST_PATH", "1")
     slow = run_scenario(scenario, tmp_path / "slow", fmus=fmu_dir)
@@ -105,6 +120,84 @@ def test_refused_inputs_go_to_python_and_change_nothing(fmu_dir, demo_fmu, tmp_p
         assert status_of(demo.slave.setReal, u, [3.0, 100.5]) == FMI_ERROR
         assert any("u[2]" in text and "100.5" in text and "outside" in text for text in _errors(demo, mark))
         assert demo.slave.getReal(u) == [1.0, 2.0]
+
+
+@pytest.mark.parametrize("model", CONTROLLERS)
+def test_refused_controller_inputs_go_to_python_and_change_nothing(fmu_dir, tmp_path, model):
+    with FmpyInstance(fmu_dir[model], tmp_path, "controller") as controller:
+        controller.initialize()
+        inputs = [controller.vr("y[1]"), controller.vr("y_dot[2]"), controller.vr("y_d[1]")]
+        outputs = _outputs(controller)
+        controller.slave.setReal(inputs, [0.1, -0.2, 0.3])
+        before = controller.slave.getReal(outputs)
+        for values, name, shown in (([math.nan, 0.0, 0.0], "y[1]", "nan"), ([0.0, math.inf, 0.0], "y_dot[2]", "inf"),
+                                    ([0.0, 0.0, -math.inf], "y_d[1]", "-inf")):
+            mark = len(controller.messages)
+            assert status_of(controller.slave.setReal, inputs, values) == FMI_ERROR
+            assert any(name in text and shown in text for text in _errors(controller, mark)), \
+                controller.log_since(mark)
+            assert controller.slave.getReal(inputs) == [0.1, -0.2, 0.3]
+            assert controller.slave.getReal(outputs) == before     # the torque of the inputs kept
+        assert before[:2] != [0.0, 0.0] and _served(controller)[:2] == (7, 1)
+
+
+def test_diverging_weights_go_to_python_which_discards_the_step(fmu_dir, tmp_path):
+    with FmpyInstance(fmu_dir["NNTipController"], tmp_path, "controller") as controller:
+        controller.initialize()
+        inputs, norms = _inputs(controller), [controller.vr("W_norm"), controller.vr("V_norm")]
+        moderate = [0.1 * (i + 1) for i in range(len(inputs))]    # e = y_d - y = 0.4, 0.4
+        controller.slave.setReal(inputs, moderate)
+        controller.slave.doStep(0.0, H)
+        before = controller.slave.getReal(norms)
+        controller.slave.setReal(inputs, [1e200 * value for value in moderate])   # finite; the rate bound is not
+        mark = len(controller.messages)
+        assert status_of(controller.slave.doStep, H, H) == FMI_DISCARD
+        assert any(status == FMI_DISCARD and "diverged" in text for status, text in controller.log_since(mark))
+        assert controller.slave.getReal(norms) == before
+        controller.slave.setReal(inputs, moderate)
+        controller.slave.doStep(H, H)                              # still at t = H
+        assert _served(controller)[2] == 2 and controller.slave.getReal(norms) != before
+
+
+def _controller_run(fmu: FmpyInstance, first: int, steps: int):
+    """Rows of all outputs (read after the inputs are set, then after the step) of `steps` steps from
+    step `first` on, with inputs that change at every step."""
+    inputs, outputs, rows = _inputs(fmu), _outputs(fmu), []
+    for k in range(first, first + steps):
+        fmu.slave.setReal(inputs, [0.02 * (k + 1) * (-1) ** i + 0.01 * i for i in range(len(inputs))])
+        rows.append(fmu.slave.getReal(outputs))
+        fmu.slave.doStep(k * H, H)
+        rows.append(fmu.slave.getReal(outputs))
+    return rows
+
+
+@pytest.mark.parametrize("model", CONTROLLERS)
+def test_a_restored_controller_state_repeats_its_steps_bit_for_bit_on_both_paths(fmu_dir, tmp_path, monkeypatch,
+                                                                                 model):
+    runs = []
+    for fast in (True, False):
+        if not fast:
+            monkeypatch.setenv("FLEXARM_NO_FAST_PATH", "1")
+        with FmpyInstance(fmu_dir[model], tmp_path, f"controller_{fast}") as controller, \
+                FmpyInstance(fmu_dir[model], tmp_path, f"other_{fast}") as other:
+            controller.initialize()
+            other.initialize()
+            _controller_run(controller, 0, 3)
+            state = controller.slave.getFMUstate()
+            ahead = _controller_run(controller, 3, 4)
+            controller.slave.setFMUstate(state)                   # rolled back: the same law, its weights restored
+            again = _controller_run(controller, 3, 4)
+            serialized = controller.slave.serializeFMUstate(state)
+            controller.slave.freeFMUstate(state)
+            copied = other.slave.deSerializeFMUstate(serialized)
+            other.slave.setFMUstate(copied)                       # into another instance: its law built anew
+            other.slave.freeFMUstate(copied)
+            elsewhere = _controller_run(other, 3, 4)
+            assert again == ahead and elsewhere == ahead
+            runs.append((ahead, _served(controller), _served(other)))
+    (fast_rows, fast_served, other_served), (slow_rows, slow_served, _) = runs
+    assert fast_rows == slow_rows and len({tuple(row) for row in fast_rows}) == len(fast_rows)
+    assert fast_served == (22, 11, 11) and other_served == (8, 4, 4) and slow_served == (0, 0, 0)
 
 
 @pytest.mark.parametrize("t, h, reason", [

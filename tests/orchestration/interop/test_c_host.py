@@ -69,14 +69,15 @@ def _served(messages: str):
 
 def test_project_fmus_in_c_host(c_host, fmu_dir, tmp_path):
     """Every project FMU, inputs slightly off their start values, all Real outputs, against fmpy; the
-    loader answers the plant's calls of every step without Python, also in a host without Python."""
+    loader answers the calls of every step of the plant and of the controllers (their torque
+    included) without Python, also in a host without Python."""
     for model, fmu in fmu_dir.items():
         description = read_model_description(str(fmu))
         inputs = [(v.valueReference, nudged_start(v, k)) for k, v in enumerate(real_inputs(description))]
         outputs = [v.valueReference for v in real_outputs(description)]
         rows, messages = _compare_with_fmpy(c_host, fmu, tmp_path / model, inputs, outputs)
         assert np.ptp(np.array(rows)[:, 2:], axis=0).max() > 0.0, f"{model}: outputs never change"
-        if model == "FlexibleArm":
+        if model in ("FlexibleArm", "NNTipController", "LewisNNController"):
             assert _served(messages) == (RUNS * (N_STEPS + 1), RUNS * N_STEPS, RUNS * N_STEPS)
 
 
