@@ -22,7 +22,7 @@ import ctypes
 import math
 import os
 from pathlib import Path
-from typing import Collection, Optional, Sequence, Tuple
+from typing import Collection, Optional, Sequence, Tuple, Type
 
 from .lifecycle import TIME_ATOL, TIME_RTOL
 from .storage import RealStorage
@@ -36,6 +36,32 @@ ROLE_NONE, ROLE_READ, ROLE_INPUT, ROLE_COMPUTED = 0, 1, 2, 3
 #: A native function of the fast path: (address of the function, address of its context).
 NativeFunction = Tuple[int, int]
 ATTACH_FUNCTION = "flexarm_loader_attach"
+
+
+def declare_native_step(lib: ctypes.CDLL, prefix: str, context: Type[ctypes.Structure]) -> None:
+    """Declare on `lib` the functions of a slave's step in C, which follow one convention (the plant's
+    ``flexarm_plant``, the controllers' ``nn_controller``), with `context` the ctypes twin of their
+    context: ``int <prefix>_step(context *, double h)`` takes the step without committing it
+    (0: taken), ``void <prefix>_commit(context *)`` makes it the state, ``void <prefix>_publish(context *)``
+    computes the outputs of the state, ``int <prefix>_refresh(context *)`` the computed outputs, and
+    ``int <prefix>_native_step(void *, double h)`` is the loader's step (`native_functions`)."""
+    context_p = ctypes.POINTER(context)
+    for name, restype, argtypes in (("step", ctypes.c_int, [context_p, ctypes.c_double]),
+                                    ("refresh", ctypes.c_int, [context_p]),
+                                    ("commit", None, [context_p]), ("publish", None, [context_p])):
+        function = getattr(lib, f"{prefix}_{name}")
+        function.restype, function.argtypes = restype, argtypes
+
+
+def native_functions(lib: ctypes.CDLL, prefix: str,
+                     context: ctypes.Structure) -> Tuple[NativeFunction, NativeFunction]:
+    """The loader's step and refresh functions (``<prefix>_native_step``, ``<prefix>_refresh`` of `lib`)
+    with `context`, as `FastPath.use_native` takes them."""
+    address = ctypes.addressof(context)
+    step = ctypes.cast(getattr(lib, f"{prefix}_native_step"), ctypes.c_void_p).value
+    refresh = ctypes.cast(getattr(lib, f"{prefix}_refresh"), ctypes.c_void_p).value
+    assert step is not None and refresh is not None
+    return (step, address), (refresh, address)
 
 
 class SharedBlock(ctypes.Structure):

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Optional, Tuple
 import numpy as np
 
 from .. import c_compiler
+from ..base.fast_path import NativeFunction, declare_native_step, native_functions
 from . import native_library
 from .integrator import MAX_SUBSTEPS, RATE_STEP_PRODUCT
 from .laws import NNTuningLaw
@@ -44,12 +45,8 @@ class ControllerContext(ctypes.Structure):
     ]
 
 
-def _declare(lib: ctypes.CDLL) -> None:
-    context_p = ctypes.POINTER(ControllerContext)
-    lib.nn_controller_step.restype, lib.nn_controller_step.argtypes = ctypes.c_int, [context_p, ctypes.c_double]
-    lib.nn_controller_refresh.restype, lib.nn_controller_refresh.argtypes = ctypes.c_int, [context_p]
-    for name in ("nn_controller_commit", "nn_controller_publish"):
-        getattr(lib, name).restype, getattr(lib, name).argtypes = None, [context_p]
+#: The prefix of the C functions (see `fast_path.declare_native_step`).
+PREFIX = "nn_controller"
 
 
 class ControllerStep:
@@ -58,7 +55,7 @@ class ControllerStep:
 
     def __init__(self, lib: ctypes.CDLL, slave: "_NNControllerSlave", law: NNTuningLaw,
                  weights: np.ndarray) -> None:
-        _declare(lib)
+        declare_native_step(lib, PREFIX, ControllerContext)
         self._lib = lib
         self.weights = weights
         self._z_new, self._work = np.zeros(law.n_states), np.zeros(lib.nn_work_size(law.h))
@@ -93,10 +90,6 @@ class ControllerStep:
         """The torque and error outputs of the inputs as set and the current weights."""
         self._lib.nn_controller_refresh(self._pointer)
 
-    def native_functions(self) -> Tuple[Tuple[int, int], Tuple[int, int]]:
+    def native_functions(self) -> Tuple[NativeFunction, NativeFunction]:
         """The loader's step and refresh functions with this context (`FlexarmSlave.use_native`)."""
-        address = ctypes.addressof(self.context)
-        step = ctypes.cast(self._lib.nn_controller_native_step, ctypes.c_void_p).value
-        refresh = ctypes.cast(self._lib.nn_controller_refresh, ctypes.c_void_p).value
-        assert step is not None and refresh is not None
-        return (step, address), (refresh, address)
+        return native_functions(self._lib, PREFIX, self.context)

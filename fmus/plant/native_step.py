@@ -11,6 +11,7 @@ from typing import Optional, Protocol, Tuple
 
 import numpy as np
 
+from ..base.fast_path import NativeFunction, declare_native_step, native_functions
 from ..base.storage import RealStorage
 from . import native_library
 from .arm_model import MAX_MODES, ArmModel
@@ -53,19 +54,15 @@ class PlantContext(ctypes.Structure):
     ]
 
 
-def _declare(lib: ctypes.CDLL) -> None:
-    context_p = ctypes.POINTER(PlantContext)
-    lib.flexarm_plant_step.restype, lib.flexarm_plant_step.argtypes = ctypes.c_int, [context_p, ctypes.c_double]
-    lib.flexarm_plant_refresh.restype, lib.flexarm_plant_refresh.argtypes = ctypes.c_int, [context_p]
-    for name in ("flexarm_plant_commit", "flexarm_plant_publish"):
-        getattr(lib, name).restype, getattr(lib, name).argtypes = None, [context_p]
+#: The prefix of the C functions (see `fast_path.declare_native_step`).
+PREFIX = "flexarm_plant"
 
 
 class PlantStep:
     """The C step of `slave` for its current model and integrator (built by `create`)."""
 
     def __init__(self, lib: ctypes.CDLL, slave: PlantSettings, model: ArmModel) -> None:
-        _declare(lib)
+        declare_native_step(lib, PREFIX, PlantContext)
         self._lib = lib
         storage = slave._storage
         c = self.context = PlantContext()
@@ -124,10 +121,6 @@ class PlantStep:
         """|d_i| / l_i of the last `step`'s state."""
         return np.ctypeslib.as_array(self.context.ratio_new).copy()
 
-    def native_functions(self) -> Tuple[Tuple[int, int], Tuple[int, int]]:
+    def native_functions(self) -> Tuple[NativeFunction, NativeFunction]:
         """The loader's step and refresh functions with this context (`FlexarmSlave.use_native`)."""
-        address = ctypes.addressof(self.context)
-        step = ctypes.cast(self._lib.flexarm_plant_native_step, ctypes.c_void_p).value
-        refresh = ctypes.cast(self._lib.flexarm_plant_refresh, ctypes.c_void_p).value
-        assert step is not None and refresh is not None
-        return (step, address), (refresh, address)
+        return native_functions(self._lib, PREFIX, self.context)
