@@ -9,18 +9,23 @@ reads its torque after `ControllerStep.refresh`; the FMU's loader calls the func
 `ControllerStep.native_functions` (see ``fmus/base/fast_path.py``): both run the same C.
 """
 import ctypes
-from typing import TYPE_CHECKING, Optional, Tuple
+from typing import Optional, Protocol, Tuple
 
 import numpy as np
 
 from .. import c_compiler
 from ..base.fast_path import NativeFunction, declare_native_step, native_functions
+from ..base.storage import RealStorage
 from . import native_library
 from .integrator import MAX_SUBSTEPS, RATE_STEP_PRODUCT
 from .laws import NNTuningLaw
 
-if TYPE_CHECKING:
-    from .slave import _NNControllerSlave
+
+class ControllerSettings(Protocol):
+    """What the C step takes from a controller slave (`slave._NNControllerSlave`): its buffer and settings."""
+    _storage: RealStorage
+    max_substep: float
+
 
 #: Result of `ControllerStep.step` (nn_laws.h: NN_OK, NN_DIVERGED).
 OK, DIVERGED = 0, 1
@@ -53,7 +58,7 @@ class ControllerStep:
     """The C step and outputs of `slave` for `law` and the weight vector `weights` (kept in place: the
     C writes the stepped weights into it)."""
 
-    def __init__(self, lib: ctypes.CDLL, slave: "_NNControllerSlave", law: NNTuningLaw,
+    def __init__(self, lib: ctypes.CDLL, slave: ControllerSettings, law: NNTuningLaw,
                  weights: np.ndarray) -> None:
         declare_native_step(lib, PREFIX, ControllerContext)
         self._lib = lib
@@ -68,7 +73,7 @@ class ControllerStep:
         self._pointer = ctypes.byref(c)
 
     @classmethod
-    def create(cls, slave: "_NNControllerSlave", law: NNTuningLaw,
+    def create(cls, slave: ControllerSettings, law: NNTuningLaw,
                weights: np.ndarray) -> Optional["ControllerStep"]:
         """The C step, or None without the controller's library (the slave then steps in Python)."""
         lib = native_library.library()
