@@ -1,7 +1,8 @@
 """Where the stepping time of a co-simulation goes: cProfile of one run, split into each FMU's
 doStep in Python, the doSteps that the FMUs' loaders serve in C (the fast path, invisible to
 cProfile) with fmpy's layer around every doStep, get/set, writing results and the master loop
-itself (`profile_step`)."""
+itself (`profile_step`). The Gauss-Seidel master's steps in C (`cosim.native_steps`) call the FMUs
+without fmpy: their FMI calls count to the master loop, except the doSteps that run in Python."""
 from __future__ import annotations
 
 import cProfile
@@ -45,11 +46,14 @@ def profile_step(scenario: Scenario, fmus, work_dir: Path) -> Dict[str, Any]:
         profiler.disable()
     stats = pstats.Stats(profiler).stats  # type: ignore[attr-defined]  # not in typeshed
     fmu_steps: Dict[str, float] = {}
-    for (file, _, name), (_, _, _, cumulative, _) in stats.items():
+    through_fmpy = 0.0     # the part of fmu_steps called through fmpy's functions (not the C loop)
+    for (file, _, name), (_, _, _, cumulative, callers) in stats.items():
         found = _FMU_PACKAGE.search(file)
         if name == "do_step" and found and Path(file).as_posix().endswith("base/slave.py"):
             instance = instance_of.get(found["model"], found["model"])
             fmu_steps[instance] = fmu_steps.get(instance, 0.0) + cumulative
+            through_fmpy += sum(c[3] for (caller_file, _, _), c in callers.items()
+                                if "fmpy" in Path(caller_file).parts)
     loop_file = "orchestration/cosim/master.py"
     do_step = cumulative_time(stats, "fmpy/fmi2.py", "fmi2DoStep", loop_file)
     get_set = (cumulative_time(stats, "fmpy/fmi2.py", "fmi2GetReal", loop_file)
@@ -58,10 +62,10 @@ def profile_step(scenario: Scenario, fmus, work_dir: Path) -> Dict[str, Any]:
     loop = cumulative_time(stats, loop_file, "_run")
     total = cumulative_time(stats, loop_file, "simulate")
     parts = {f"{instance} doStep in Python": fmu_steps.get(instance, 0.0) for instance in sorted(instance_of.values())}
-    parts["doStep in the loaders' fast path (C) and fmpy's layer"] = do_step - sum(fmu_steps.values())
+    parts["doStep in the loaders' fast path (C) and fmpy's layer"] = do_step - through_fmpy
     parts["get/set, output getters included"] = get_set
     parts["results (CSV, metrics)"] = results
-    parts["master loop itself"] = loop - do_step - get_set - results
+    parts["master loop itself"] = loop - do_step - get_set - results - (sum(fmu_steps.values()) - through_fmpy)
     return {"scenario": scenario.name, "simulated_s": run["t_end"], "status": run["status"],
             "stepping_s": loop, "setup_s": total - loop, "parts_s": parts,
             "parts_share": {k: v / loop for k, v in parts.items()} if loop > 0 else {}}

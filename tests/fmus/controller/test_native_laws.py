@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from flexarm.fmus.controller import native_library
+from flexarm.fmus.controller import slave as controller_slave
 from flexarm.fmus.controller.integrator import integrate_weights
 from flexarm.fmus.controller.laws import LewisLaw, ProposedLaw
 
@@ -90,3 +91,39 @@ def test_diverging_weights_are_reported_by_both():
     assert native_library.compiled(law).integrate(law.initial_state(), 1e-3, inputs) is None
     nan_inputs = (np.array([np.nan, 0.0]),) + inputs[1:]
     assert native_library.compiled(ProposedLaw()).integrate(law.initial_state(), 1e-3, nan_inputs) is None
+
+
+def _slave_run(model, monkeypatch, native):
+    """Outputs of a controller slave (used directly, not in an FMU) over 20 steps with changing inputs,
+    read before and after each step; and whether a step repeated after a state rollback is the same."""
+    if not native:
+        monkeypatch.setattr(native_library, "library", lambda: None)
+    controller = getattr(controller_slave, model)(instance_name="controller", resources=None)
+    controller.setup_experiment(0.0)
+    controller.enter_initialization_mode()
+    controller.exit_initialization_mode()
+    assert (controller.native is not None) == native
+    vr = {spec.name: k for k, spec in enumerate(controller.scalar_variables)}
+    inputs = [vr[f"{base}[{i}]"] for base in ("y", "y_dot", "y_d", "y_d_dot", "y_d_ddot") for i in (1, 2)]
+    outputs = [vr[name] for name in ("tau[1]", "tau[2]", "e[1]", "e[2]", "W_norm", "V_norm")]
+    rows = []
+    for k in range(20):
+        controller.set_real(inputs, [0.01 * (k + 1) * (-1) ** i + 0.02 * i for i in range(10)])
+        rows.append(controller.get_real(outputs))
+        assert controller.do_step(k * 1e-3, 1e-3)
+        rows.append(controller.get_real(outputs))
+    state = controller._get_fmu_state()
+    ahead = [controller.do_step(0.02, 1e-3), controller.get_real(outputs)]
+    controller._set_fmu_state(state)
+    return np.array(rows), ahead == [controller.do_step(0.02, 1e-3), controller.get_real(outputs)]
+
+
+@pytest.mark.parametrize("model", ["NNTipController", "LewisNNController"])
+def test_controller_slave_steps_in_c_as_its_python_twin(model, monkeypatch):
+    """The slave's step and torque in C (controller_step.c, as the FMU's loader calls them) and, without
+    the library, in the Python twins: equal to round-off, and a rolled-back step repeats exactly."""
+    c_rows, c_repeats = _slave_run(model, monkeypatch, native=True)
+    python_rows, python_repeats = _slave_run(model, monkeypatch, native=False)
+    assert c_repeats and python_repeats
+    assert relative_difference(c_rows, python_rows) < 1e-12
+    assert np.ptp(c_rows[:, 4]) > 0.0          # the weights did move
