@@ -8,7 +8,7 @@ from flexarm.orchestration.interop.check import CLOSED_LOOP_DIR, check_fmus, def
 
 
 def _command(args) -> int:
-    paths = args.fmus or default_fmus(args.all)
+    paths = args.fmus or default_fmus(args.all, ("2", "3") if args.fmi_version == "all" else (args.fmi_version,))
     missing = [str(p) for p in paths if not Path(p).is_file()]
     if missing:
         print(f"flexarm check: no such file: {', '.join(missing)}")
@@ -26,7 +26,9 @@ def add_subcommand(subparsers) -> None:
                                    epilog="Exit status: 0 all checks passed (or were skipped), 1 a check failed, "
                                           "2 a file is missing.")
     parser.add_argument("fmus", nargs="*", type=Path, metavar="FILE",
-                        help="FMU or SSP files (default: the project's FMUs, built if needed)")
+                        help="FMU or SSP files, FMI 2.0 or 3.0 (default: the project's FMUs, built if needed)")
+    parser.add_argument("--fmi-version", choices=("2", "3", "all"), default="all",
+                        help="without FILE: check the project's FMI 2.0 FMUs, its FMI 3.0 FMUs or both (default)")
     parser.add_argument("--all", action="store_true",
                         help=f"also write the closed-loop FMU and SSP package of every case and controller into "
                              f"{CLOSED_LOOP_DIR} and check them")

@@ -13,7 +13,7 @@ left out, so a system of FMI 2.0 and FMI 3.0 FMUs is planned, connected and reco
 from __future__ import annotations
 
 import itertools
-from typing import Dict, List, NamedTuple
+from typing import Any, Dict, List, NamedTuple
 
 import attrs
 from attrs import define, field
@@ -52,6 +52,22 @@ def _element_names(variable: ModelVariable) -> List[str]:
 def start_values(variable: ModelVariable) -> List[str]:
     """The start values of an FMI 3.0 variable, one string per element (none without a start)."""
     return str(variable.start).split() if variable.start is not None else []
+
+
+#: the Python type of the values of each FMI 3.0 type an element can have
+VALUE_KINDS = {"Float64": float, "Int32": int, "Boolean": bool}
+
+
+def parse_value(kind: type, text: str) -> Any:
+    """A start value's text as a value of `kind` (``VALUE_KINDS``)."""
+    return text.lower() in ("true", "1") if kind is bool else kind(float(text)) if kind is int else kind(text)
+
+
+def start_images(view: ElementView) -> Dict[int, List[Any]]:
+    """The start values of every settable array (parameters and inputs) of `view`, by the array's value
+    reference: the image a host keeps of them, since FMI 3.0 sets an array whole."""
+    return {vr: [parse_value(VALUE_KINDS[variable.type], text) for text in start_values(variable)]
+            for vr, variable in view.arrays.items() if variable.causality in ("parameter", "input")}
 
 
 def element_view(md: ModelDescription) -> ElementView:

@@ -23,13 +23,11 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Error, fmi3Fatal, fmi3Float64
 from fmpy.model_description import ModelDescription, ModelVariable
 
-from .fmi3_elements import ElementView, start_values
+from .fmi3_elements import ElementView, start_images
 from .fmu_unit import FmuUnit, status_name
 
 #: fmpy's getter and setter name of each element type.
 _ACCESS = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
-#: the Python type of the values of each FMI 3.0 type an element can have
-_KINDS = {"Float64": float, "Int32": int, "Boolean": bool}
 
 
 def make_unit(name: str, path, description: ModelDescription) -> FmuUnit:
@@ -37,10 +35,6 @@ def make_unit(name: str, path, description: ModelDescription) -> FmuUnit:
     if isinstance(description, ElementView):
         return Fmu3Unit(name, path, description)
     return FmuUnit(name, path, description)
-
-
-def _parse(kind: type, text: str) -> Any:
-    return text.lower() in ("true", "1") if kind is bool else kind(float(text)) if kind is int else kind(text)
 
 
 class Fmu3Unit(FmuUnit):
@@ -53,10 +47,7 @@ class Fmu3Unit(FmuUnit):
         self.view = description
         self.fmu3: Optional[FMU3Slave] = None
         #: the current values of every settable array: value reference -> values
-        self._images: Dict[int, List[Any]] = {}
-        for vr, variable in description.arrays.items():
-            if variable.causality in ("parameter", "input"):
-                self._images[vr] = [_parse(_KINDS[variable.type], text) for text in start_values(variable)]
+        self._images: Dict[int, List[Any]] = start_images(description)
         self._plans: Dict[Tuple[str, int], Any] = {}
 
     def _on_log3(self, environment, status: int, category: bytes, message: bytes) -> None:

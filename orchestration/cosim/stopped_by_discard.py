@@ -33,10 +33,11 @@ class Stop:
     time: float               # the communication point the run stopped at
     reason: str               # the FMU's message
     instance: str = ""        # the component that discarded its step, in a system
+    api: str = "fmi2"         # the FMI version's prefix of the discarding FMU: fmi2 or fmi3
 
     def detail(self) -> str:
         where = f" of {self.instance}" if self.instance else ""
-        return f"stopped by fmi2Discard{where} at t = {self.time:g} s: {self.reason}"
+        return f"stopped by {self.api}Discard{where} at t = {self.time:g} s: {self.reason}"
 
 
 class StoppedByDiscard(Exception):
@@ -47,19 +48,20 @@ class StoppedByDiscard(Exception):
         self.stop = stop
 
 
-def discard_stop(status: int, log: Log, time: float, instance: str = "") -> Stop:
+def discard_stop(status: int, log: Log, time: float, instance: str = "", api: str = "fmi2") -> Stop:
     """The `Stop` of a step from communication point `time` of `instance` that returned `status`
-    with `log` logged during it; StepFailed unless it is a discard with a reason."""
+    with `log` logged during it; StepFailed unless it is a discard with a reason. `api` (``fmi2``,
+    ``fmi3``) names the FMI version's functions and statuses (their numbers are the same)."""
     if status == DISCARD:
         reasons = [text for level, text in log if level >= DISCARD]
         if reasons:
-            return Stop(time, reasons[-1], instance)
-        raise StepFailed(f"fmi2DoStep returned fmi2Discard without a reason in the FMU's log{_quoted(log)}")
-    raise StepFailed(f"fmi2DoStep returned {_status_name(status)}{_quoted(log)}")
+            return Stop(time, reasons[-1], instance, api)
+        raise StepFailed(f"{api}DoStep returned {api}Discard without a reason in the FMU's log{_quoted(log)}")
+    raise StepFailed(f"{api}DoStep returned {_status_name(status, api)}{_quoted(log)}")
 
 
-def _status_name(status: int) -> str:
-    return FMI2_STATUS[status] if 0 <= status < len(FMI2_STATUS) else f"status {status}"
+def _status_name(status: int, api: str) -> str:
+    return FMI2_STATUS[status].replace("fmi2", api) if 0 <= status < len(FMI2_STATUS) else f"status {status}"
 
 
 def _quoted(log: Log) -> str:

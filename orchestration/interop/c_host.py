@@ -1,6 +1,11 @@
-"""A minimal FMI 2.0 co-simulation host in C (``fmi_host.c``), compiled on the spot (`compile_c_host`)
-and run on an extracted FMU (`run_c_host`), for checking that the FMUs run in a host without Python;
-its output read back (`host_rows`, `host_log`, `host_stop`)."""
+"""Minimal co-simulation hosts in C, FMI 2.0 (``fmi_host.c``) and FMI 3.0 (``fmi3_host.c``), compiled on
+the spot (`compile_c_host`, `compile_c_host3`) and run on an extracted FMU (`run_c_host`), for checking
+that the FMUs run in a host without Python; their output read back (`host_rows`, `host_log`, `host_stop`).
+
+`run_c_host` takes the same arguments for both versions: value references of the description the
+master and the checks use, which for an FMI 3.0 FMU is its element view (`cosim.fmi3_elements`); it
+hands the FMI 3.0 host whole arrays to set (the elements given written into the arrays' start values)
+and the elements to read as (array, position, size), so that both hosts print the same rows."""
 from __future__ import annotations
 
 import os
@@ -8,33 +13,41 @@ import re
 import subprocess
 import sys
 from pathlib import Path
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 from fmpy.model_description import ModelDescription
 
 from flexarm.fmus.c_compiler import find_c_compiler
+from flexarm.orchestration.cosim.fmi3_elements import ElementView, start_images
 from flexarm.orchestration.cosim.stopped_by_discard import Log
 from flexarm.orchestration.errors import CheckFailed
 from flexarm.orchestration.packaging.build import LOADER_SOURCE, compile_c
+from flexarm.orchestration.packaging.fmi3_build import FMI3_HEADERS
 
 C_HOST_SOURCE = Path(__file__).resolve().parent / "fmi_host.c"
-#: Exit status of the C host when a step returned another status than fmi2OK, and what it prints then
-#: and for every message of the FMU (see fmi_host.c).
+C_HOST3_SOURCE = Path(__file__).resolve().parent / "fmi3_host.c"
+#: Exit status of the C hosts when a step returned another status than OK, and what they print then
+#: and for every message of the FMU (see fmi_host.c, fmi3_host.c).
 HOST_STOPPED = 3
-HOST_STOP = re.compile(r"^stopped: fmi2DoStep\((?P<time>[^,]+), [^)]+\) returned status (?P<status>\d+)$", re.M)
+HOST_STOP = re.compile(r"^stopped: fmi[23]DoStep\((?P<time>[^,]+), [^)]+\) returned status (?P<status>\d+)$", re.M)
 HOST_MESSAGE = re.compile(r"^\[[^|\]]*\|(?P<status>\d+)\|[^\]]*\] (?P<text>.*)$")
 
 
-def compile_c_host(work_dir: Path) -> Optional[Path]:
-    """Compile the C test host (`C_HOST_SOURCE`) into `work_dir`; None on other systems than Linux or
-    without a C compiler."""
+def compile_c_host(work_dir: Path, source: Path = C_HOST_SOURCE, headers: Path = LOADER_SOURCE.parent) -> Optional[Path]:
+    """Compile the C test host `source` (FMI headers in `headers`) into `work_dir`; None on other systems
+    than Linux or without a C compiler."""
     compiler = find_c_compiler()
     if not sys.platform.startswith("linux") or compiler is None:
         return None
-    output = Path(work_dir) / "fmi_host"
-    compile_c("the C test host", compiler, ["-O1", "-I", LOADER_SOURCE.parent, "-o", output, C_HOST_SOURCE, "-ldl"])
+    output = Path(work_dir) / source.stem
+    compile_c(f"the C test host {source.name}", compiler, ["-O1", "-I", headers, "-o", output, source, "-ldl"])
     return output
+
+
+def compile_c_host3(work_dir: Path) -> Optional[Path]:
+    """Compile the FMI 3.0 C test host (`C_HOST3_SOURCE`), as `compile_c_host`."""
+    return compile_c_host(work_dir, C_HOST3_SOURCE, FMI3_HEADERS)
 
 
 def python_free_environment() -> Dict[str, str]:
@@ -47,15 +60,35 @@ def run_c_host(host: Path, unzip_dir: Path, md: ModelDescription, start: float, 
                runs: int, inputs: Sequence[Tuple[int, float]], outputs: Sequence[int],
                rejected: Sequence[Tuple[int, float]] = (), environment: Optional[Dict[str, str]] = None,
                timeout: float = 300.0) -> subprocess.CompletedProcess:
-    """Run the C host (`C_HOST_SOURCE`) on an extracted FMU, without Python in its
-    environment unless `environment` says otherwise."""
+    """Run a C host (`compile_c_host`: the FMI 2.0 one for an FMI 2.0 `md`, the FMI 3.0 one for an
+    `ElementView`) on an extracted FMU, without Python in its environment unless `environment` says
+    otherwise. inputs: (value reference, value) set before every step; outputs: value references
+    read; rejected: (value reference, value) each of which must be refused with an error status."""
+    if isinstance(md, ElementView):
+        variables = [",".join(_fmi3_arrays(md, inputs)) or "-",
+                     ",".join(f"{md.elements[vr].vr}:{md.elements[vr].position}:{md.elements[vr].size}"
+                              for vr in outputs) or "-"]
+        refused = [",".join(_fmi3_arrays(md, [assignment])[0] for assignment in rejected)] if rejected else []
+    else:
+        variables = [",".join(f"{vr}={value!r}" for vr, value in inputs) or "-",
+                     ",".join(str(vr) for vr in outputs) or "-"]
+        refused = [",".join(f"{vr}={value!r}" for vr, value in rejected)] if rejected else []
     arguments = [str(host), str(unzip_dir), md.coSimulation.modelIdentifier, md.guid, repr(start), repr(step),
-                 str(n_steps), str(runs), ",".join(f"{vr}={value!r}" for vr, value in inputs) or "-",
-                 ",".join(str(vr) for vr in outputs) or "-"]
-    if rejected:
-        arguments.append(",".join(f"{vr}={value!r}" for vr, value in rejected))
+                 str(n_steps), str(runs), *variables, *refused]
     return subprocess.run(arguments, capture_output=True, text=True, timeout=timeout,
                           env=python_free_environment() if environment is None else environment)
+
+
+def _fmi3_arrays(view: ElementView, assignments: Sequence[Tuple[int, float]]) -> List[str]:
+    """The FMI 3.0 host's "vr=v:v:..." of every array an element of `assignments` belongs to: its
+    start values with the elements given written in."""
+    images = start_images(view)
+    touched: Dict[int, None] = {}
+    for vr, value in assignments:
+        element = view.elements[vr]
+        images[element.vr][element.position] = value
+        touched[element.vr] = None
+    return [f"{array}=" + ":".join(repr(float(value)) for value in images[array]) for array in touched]
 
 
 def host_rows(result: subprocess.CompletedProcess) -> np.ndarray:

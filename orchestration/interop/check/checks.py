@@ -9,6 +9,7 @@ import tempfile
 import traceback
 import zipfile
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable, Dict, Optional, Sequence, TypedDict
 
@@ -25,17 +26,21 @@ from flexarm.orchestration.errors import CheckFailed, StepFailed
 from flexarm.orchestration.interop.c_host import (
     HOST_STOPPED,
     compile_c_host,
+    compile_c_host3,
     host_log,
     host_rows,
     host_stop,
     run_c_host,
 )
+from flexarm.orchestration.interop.check.fmi3_rules import fmi3_model_description_problems
 from flexarm.orchestration.interop.check.fmi_rules import model_description_problems
 from flexarm.orchestration.interop.check.harness import (
     FmpyInstance,
     changed_value,
+    checked_view,
     default_experiment,
     nudged_inputs,
+    open_instance,
     real_inputs,
     real_outputs,
     require_finite,
@@ -63,16 +68,26 @@ class Result:
 
 @dataclass
 class Subject:
-    """One FMU under check and what the checks share."""
+    """One FMU under check and what the checks share: `md` its model description, `view` the one
+    whose variables the checks name (`harness.checked_view`: an FMI 3.0 FMU's split into elements);
+    `c_hosts` the compiled C host of each FMI version (``fmi2``, ``fmi3``), None where it cannot be built."""
 
     path: Path
     md: ModelDescription
     work_dir: Path
-    c_host: Optional[Path]
+    c_hosts: Dict[str, Optional[Path]]
     stop_time: Optional[float]
 
+    @cached_property
+    def view(self) -> ModelDescription:
+        return checked_view(self.md)
+
+    @property
+    def api(self) -> str:
+        return "fmi3" if str(self.md.fmiVersion).startswith("3.") else "fmi2"
+
     def instance(self, name: str) -> FmpyInstance:
-        return FmpyInstance(self.path, self.work_dir, name)
+        return open_instance(self.path, self.work_dir, name)
 
 
 def check_validate(subject: Subject) -> Result:
@@ -84,20 +99,22 @@ def check_validate(subject: Subject) -> Result:
 
 def check_fmi(subject: Subject) -> Result:
     with zipfile.ZipFile(subject.path) as archive:
-        problems = model_description_problems(archive.read("modelDescription.xml"))
+        xml = archive.read("modelDescription.xml")
+    problems = fmi3_model_description_problems(xml) if subject.api == "fmi3" else model_description_problems(xml)
     if problems:
         raise CheckFailed("; ".join(problems))
     return Result(OK)
 
 
 def check_c_host(subject: Subject) -> Result:
-    if subject.c_host is None:
+    host = subject.c_hosts.get(subject.api)
+    if host is None:
         return Result(SKIP, "no C compiler (or not Linux) to build the C host")
     unzip_dir = subject.work_dir / f"{subject.path.stem}_c_host"
     zipfile.ZipFile(subject.path).extractall(unzip_dir)
     start, step = default_experiment(subject.md)
-    outputs = [v.valueReference for v in real_outputs(subject.md)]
-    result = run_c_host(subject.c_host, unzip_dir, subject.md, start, step, SHORT_RUN_STEPS, 2, (), outputs)
+    outputs = [v.valueReference for v in real_outputs(subject.view)]
+    result = run_c_host(host, unzip_dir, subject.view, start, step, SHORT_RUN_STEPS, 2, (), outputs)
     if result.returncode not in (0, HOST_STOPPED):
         raise CheckFailed(f"exit status {result.returncode}: {result.stderr.strip()[-500:]}")
     rows = host_rows(result)
@@ -105,11 +122,11 @@ def check_c_host(subject: Subject) -> Result:
     if result.returncode == HOST_STOPPED:
         time, status = host_stop(result)
         if rows.size and rows[-1, 0] > 0:
-            raise CheckFailed(f"the run after fmi2Reset stopped at t = {time:g} s, the first run did not")
-        raise StoppedByDiscard(discard_stop(status, host_log(result), time))
+            raise CheckFailed(f"the run after {subject.api}Reset stopped at t = {time:g} s, the first run did not")
+        raise StoppedByDiscard(discard_stop(status, host_log(result), time, api=subject.api))
     first, second = rows[rows[:, 0] == 0, 1:], rows[rows[:, 0] == 1, 1:]
     if len(first) != SHORT_RUN_STEPS + 1 or not np.array_equal(first, second):
-        raise CheckFailed("the run after fmi2Reset differs from the first run")
+        raise CheckFailed(f"the run after {subject.api}Reset differs from the first run")
     return Result(OK)
 
 
@@ -142,15 +159,16 @@ def check_simulate(subject: Subject) -> Result:
             result = simulate_fmu(str(fmu.unzip_dir), stop_time=stop, model_description=subject.md,
                                   fmu_instance=fmu.slave, terminate=False, step_finished=step_finished)
         except FMICallException as error:   # a discard fmpy raises, or a failure
-            stopped = discard_stop(error.status, fmu.log_since(progress["mark"]), progress["time"])
+            stopped = discard_stop(error.status, fmu.log_since(progress["mark"]), progress["time"], api=fmu.api)
             result = progress["recorder"].result() if progress["recorder"] is not None else None
         else:
             end = float(result["time"][-1])
             if not math.isclose(end, stop, rel_tol=1e-9, abs_tol=1e-12):   # fmpy ends a run at a discarded step
-                stopped = discard_stop(DISCARD, fmu.log_since(progress["mark"]), end)
-    names = [v.name for v in real_outputs(subject.md)]
+                stopped = discard_stop(DISCARD, fmu.log_since(progress["mark"]), end, api=fmu.api)
+    names = [v.name for v in real_outputs(subject.md)]   # FMI 3.0: whole arrays, a column per element
     if result is not None and names:
-        require_finite(np.array([result[name] for name in names], dtype=float).T, result["time"])
+        require_finite(np.concatenate([np.asarray(result[name], dtype=float).reshape(len(result), -1)
+                                       for name in names], axis=1), result["time"])
     if stopped is not None:
         raise StoppedByDiscard(stopped)
     return Result(OK, f"to {stop:g} s")
@@ -163,11 +181,11 @@ def check_lifecycle(subject: Subject) -> Result:
         with subject.instance(f"lifecycle{round_}") as fmu:
             for run in range(2):
                 if run:
-                    fmu.slave.reset()
+                    fmu.reset()
                 fmu.initialize(start)
                 runs.append(run_steps(fmu, start, [step] * SHORT_RUN_STEPS, {}))
         if not np.array_equal(runs[0], runs[1]):
-            raise CheckFailed(f"round {round_}: the run after fmi2Reset differs from the first")
+            raise CheckFailed(f"round {round_}: the run after {subject.api}Reset differs from the first")
     return Result(OK)
 
 
@@ -175,7 +193,7 @@ def check_variable_steps(subject: Subject) -> Result:
     if not subject.md.coSimulation.canHandleVariableCommunicationStepSize:
         return Result(NA, "declares fixed communication steps")
     start, step = default_experiment(subject.md)
-    inputs = nudged_inputs(subject.md)
+    inputs = nudged_inputs(subject.view)
     results = []
     for name, sizes in (("uniform", [step] * SHORT_RUN_STEPS), ("varying", [k * step for k in VARIABLE_STEPS])):
         with subject.instance(name) as fmu:
@@ -185,27 +203,27 @@ def check_variable_steps(subject: Subject) -> Result:
     floor = 1e-9 * float(np.max(np.abs(uniform))) if uniform.size else 0.0
     if not np.allclose(varying, uniform, rtol=VARIABLE_STEP_RTOL, atol=floor):
         worst = int(np.argmax(np.abs(varying - uniform) / np.maximum(np.abs(uniform), floor or 1.0)))
-        name = real_outputs(subject.md)[worst].name
+        name = real_outputs(subject.view)[worst].name
         raise CheckFailed(f"after steps of {', '.join(f'{k:g}' for k in VARIABLE_STEPS)} x {step:g} s, {name} = "
                           f"{varying[worst]!r}, after uniform steps {uniform[worst]!r}")
     return Result(OK)
 
 
 def check_dependencies(subject: Subject) -> Result:
-    inputs = real_inputs(subject.md)
+    inputs = real_inputs(subject.view)
     if not inputs:
         return Result(NA, "no Real inputs")
-    outputs = real_outputs(subject.md)
-    listed = {u.variable.name: u.dependencies for u in subject.md.outputs}
+    outputs = real_outputs(subject.view)
+    listed = {u.variable.name: u.dependencies for u in subject.view.outputs}
     start, _ = default_experiment(subject.md)
     wrong = []
     with subject.instance("deps") as fmu:
         fmu.initialize(start)
-        reference = fmu.slave.getReal([v.valueReference for v in outputs])
+        reference = fmu.get_real([v.valueReference for v in outputs])
         for variable in inputs:
-            fmu.slave.setReal([variable.valueReference], [changed_value(variable)])
-            changed = fmu.slave.getReal([v.valueReference for v in outputs])
-            fmu.slave.setReal([variable.valueReference], [float(variable.start)])
+            fmu.set_real([variable.valueReference], [changed_value(variable)])
+            changed = fmu.get_real([v.valueReference for v in outputs])
+            fmu.set_real([variable.valueReference], [float(variable.start)])
             for output, before, after in zip(outputs, reference, changed):
                 dependencies = listed.get(output.name)
                 declared = dependencies is None or variable in dependencies
@@ -221,24 +239,24 @@ def check_state(subject: Subject) -> Result:
     if not cosim.canGetAndSetFMUstate:
         return Result(NA, "declares no FMU state")
     start, step = default_experiment(subject.md)
-    inputs = nudged_inputs(subject.md)
+    inputs = nudged_inputs(subject.view)
     t1 = start + SHORT_RUN_STEPS * step
     with subject.instance("state") as fmu:
         fmu.initialize(start)
         run_steps(fmu, start, [step] * SHORT_RUN_STEPS, inputs)
-        state = fmu.slave.getFMUstate()
+        state = fmu.get_state()
         first = run_steps(fmu, t1, [step] * SHORT_RUN_STEPS, inputs)
-        fmu.slave.setFMUstate(state)
+        fmu.set_state(state)
         again = run_steps(fmu, t1, [step] * SHORT_RUN_STEPS, inputs)
-        serialized = fmu.slave.serializeFMUstate(state) if cosim.canSerializeFMUstate else None
-        fmu.slave.freeFMUstate(state)
+        serialized = fmu.serialize_state(state) if cosim.canSerializeFMUstate else None
+        fmu.free_state(state)
     if not np.array_equal(first, again):
-        raise CheckFailed("the run after fmi2SetFMUstate differs")
+        raise CheckFailed(f"the run after {subject.api}SetFMUState differs")
     if serialized is not None:
         with subject.instance("state_fresh") as fresh:
-            restored = fresh.slave.deSerializeFMUstate(serialized)
-            fresh.slave.setFMUstate(restored)
-            fresh.slave.freeFMUstate(restored)
+            restored = fresh.deserialize_state(serialized)
+            fresh.set_state(restored)
+            fresh.free_state(restored)
             continued = run_steps(fresh, t1, [step] * SHORT_RUN_STEPS, inputs)
         if not np.array_equal(first, continued):
             raise CheckFailed("a fresh instance with the deserialized state continues differently")
@@ -301,7 +319,7 @@ def check_fmus(paths: Sequence[Path], stop_time: Optional[float] = None,
     results: Dict[Path, Dict[str, Result]] = {}
     with tempfile.TemporaryDirectory(prefix="flexarm_check_") as work:
         work_dir = Path(work)
-        c_host = compile_c_host(work_dir) if "c-host" in checks else None
+        c_hosts = {"fmi2": compile_c_host(work_dir), "fmi3": compile_c_host3(work_dir)} if "c-host" in checks else {}
         for number, path in enumerate(map(Path, paths)):
             functions = CHECK_FUNCTIONS
             if path.suffix.lower() == ".ssp":
@@ -312,7 +330,7 @@ def check_fmus(paths: Sequence[Path], stop_time: Optional[float] = None,
                 except Exception as error:
                     results[path] = {name: Result(FAIL, f"cannot read the FMU: {error}") for name in checks}
                     continue
-            subject = Subject(path, md, work_dir / f"{number}", c_host, stop_time)
+            subject = Subject(path, md, work_dir / f"{number}", c_hosts, stop_time)
             subject.work_dir.mkdir()
             results[path] = {name: _run_one(functions[name], subject) if name in functions else Result(NA)
                              for name in checks}

@@ -1,4 +1,5 @@
-"""An FMU instantiated in this process (`FmpyInstance`) and the short runs the checks make of it.
+"""An FMU instantiated in this process (`FmpyInstance` for FMI 2.0, `Fmpy3Instance` for FMI 3.0, both
+by `open_instance`) and the short runs the checks make of it.
 
 `run_steps` steps through given sizes with given inputs and requires finite outputs; the input
 helpers choose legal values that differ from the start values, so that a check sees the FMU react.
@@ -7,34 +8,45 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Dict, List, Sequence, Tuple, Union
+from typing import Any, Dict, List, Sequence, Tuple, Union
 
 import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Slave
 from fmpy.model_description import ModelDescription
 
+from flexarm.orchestration.cosim.fmi3_elements import element_view, start_images
 from flexarm.orchestration.cosim.fmu_log_callbacks import InstanceCallbacks
 from flexarm.orchestration.cosim.stopped_by_discard import Log, StoppedByDiscard, discard_stop
 from flexarm.orchestration.errors import CheckFailed
 
 
 class FmpyInstance:
-    """One instantiated co-simulation slave of an FMU, extracted into `work_dir`, recording its log.
+    """One instantiated FMI 2.0 co-simulation slave of an FMU, extracted into `work_dir`, recording its log.
 
-    As a context manager it is closed on exit: terminated and freed, or only freed when an exception
-    leaves the block (fmi2Terminate is not allowed after fmi2Error).
+    The checks call it through its methods only (`set_real`, `get_real`, `do_step`, the FMU state
+    ones), on the value references of `view`, so that an FMI 3.0 FMU (`Fmpy3Instance`) is checked
+    by the same code. As a context manager it is closed on exit: terminated and freed, or only
+    freed when an exception leaves the block (fmi2Terminate is not allowed after fmi2Error).
     """
+
+    api = "fmi2"
 
     def __init__(self, fmu: Path, work_dir: Path, instance_name: str = "instance", logging_on: bool = True):
         self.unzip_dir = Path(extract(str(fmu), unzipdir=str(Path(work_dir) / f"{Path(fmu).stem}_{instance_name}")))
         self.model_description = read_model_description(str(self.unzip_dir))
+        #: the description whose variables the checks name: the model description itself in FMI 2.0
+        self.view: ModelDescription = self.model_description
         self.messages: List[Tuple[int, str, str]] = []
+        self._instantiate(instance_name, logging_on)
+
+    def _instantiate(self, instance_name: str, logging_on: bool) -> None:
         self._callbacks = InstanceCallbacks(self._record)
-        self.slave = FMU2Slave(guid=self.model_description.guid, unzipDirectory=str(self.unzip_dir),
-                               modelIdentifier=self.model_description.coSimulation.modelIdentifier,
-                               instanceName=instance_name)
+        self.slave: Any = FMU2Slave(guid=self.model_description.guid, unzipDirectory=str(self.unzip_dir),
+                                    modelIdentifier=self.model_description.coSimulation.modelIdentifier,
+                                    instanceName=instance_name)
         self.slave.instantiate(loggingOn=logging_on, callbacks=self._callbacks.functions)
 
     def __enter__(self) -> "FmpyInstance":
@@ -54,25 +66,119 @@ class FmpyInstance:
         return [(status, text) for status, _, text in self.messages[mark:]]
 
     def do_step(self, t: float, h: float) -> None:
-        """fmi2DoStep from t; StoppedByDiscard if the FMU discarded the step and said why, StepFailed
+        """A step from t; StoppedByDiscard if the FMU discarded the step and said why, StepFailed
         for any other failed step."""
         mark = len(self.messages)
         try:
             self.slave.doStep(t, h)
         except FMICallException as error:
-            raise StoppedByDiscard(discard_stop(error.status, self.log_since(mark), t)) from None
+            raise StoppedByDiscard(discard_stop(error.status, self.log_since(mark), t, api=self.api)) from None
 
     def vr(self, name: str) -> int:
-        return next(v.valueReference for v in self.model_description.modelVariables if v.name == name)
+        """The value reference of variable `name` of `view` (an element's, in FMI 3.0)."""
+        return next(v.valueReference for v in self.view.modelVariables if v.name == name)
 
     def initialize(self, start_time: float = 0.0) -> None:
         self.slave.setupExperiment(startTime=start_time)
         self.slave.enterInitializationMode()
         self.slave.exitInitializationMode()
 
+    def set_real(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        self.slave.setReal(list(vrs), list(values))
+
+    def get_real(self, vrs: Sequence[int]) -> List[float]:
+        return list(self.slave.getReal(list(vrs)))
+
+    def reset(self) -> None:
+        self.slave.reset()
+
+    def get_state(self) -> Any:
+        return self.slave.getFMUstate()
+
+    def set_state(self, state: Any) -> None:
+        self.slave.setFMUstate(state)
+
+    def free_state(self, state: Any) -> None:
+        self.slave.freeFMUstate(state)
+
+    def serialize_state(self, state: Any) -> bytes:
+        return self.slave.serializeFMUstate(state)
+
+    def deserialize_state(self, data: bytes) -> Any:
+        return self.slave.deSerializeFMUstate(data)
+
     def close(self) -> None:
         self.slave.terminate()
         self.slave.freeInstance()
+
+
+class Fmpy3Instance(FmpyInstance):
+    """One instantiated FMI 3.0 co-simulation slave, seen element by element like an FMI 2.0 one.
+
+    `view` is the description split into elements (`cosim.fmi3_elements.element_view`): the
+    checks set and get elements (``tau[1]``), and this class writes whole arrays, from an image of
+    every settable array (its start values, then what was set), and picks elements out of the
+    arrays it gets.
+    """
+
+    api = "fmi3"
+
+    def _instantiate(self, instance_name: str, logging_on: bool) -> None:
+        self.view = element_view(self.model_description)
+        self._images = start_images(self.view)
+        self.slave = FMU3Slave(guid=self.model_description.guid, unzipDirectory=str(self.unzip_dir),
+                               modelIdentifier=self.model_description.coSimulation.modelIdentifier,
+                               instanceName=instance_name)
+        self.slave.instantiate(loggingOn=logging_on, logMessage=self._record3)
+
+    def _record3(self, environment, status, category, message):
+        self._record(environment, b"", status, category, message)
+
+    def initialize(self, start_time: float = 0.0) -> None:
+        self.slave.enterInitializationMode(startTime=start_time)
+        self.slave.exitInitializationMode()
+
+    def set_real(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        touched: Dict[int, None] = {}
+        for vr, value in zip(vrs, values):
+            element = self.view.elements[vr]
+            self._images[element.vr][element.position] = value
+            touched[element.vr] = None
+        for array in touched:
+            self.slave.setFloat64([array], self._images[array])
+
+    def get_real(self, vrs: Sequence[int]) -> List[float]:
+        elements = [self.view.elements[vr] for vr in vrs]
+        arrays = {element.vr: element.size for element in elements}
+        values = {vr: self.slave.getFloat64([vr], size) for vr, size in arrays.items()}
+        return [values[element.vr][element.position] for element in elements]
+
+    def get_state(self) -> Any:
+        return self.slave.getFMUState()
+
+    def set_state(self, state: Any) -> None:
+        self.slave.setFMUState(state)
+
+    def free_state(self, state: Any) -> None:
+        self.slave.freeFMUState(state)
+
+    def serialize_state(self, state: Any) -> bytes:
+        return self.slave.serializeFMUState(state)
+
+    def deserialize_state(self, data: bytes) -> Any:
+        return self.slave.deserializeFMUState(data)
+
+
+def open_instance(fmu: Path, work_dir: Path, instance_name: str = "instance") -> FmpyInstance:
+    """An instance of `fmu`: `Fmpy3Instance` for an FMI 3.0 FMU, else `FmpyInstance`."""
+    version = read_model_description(str(fmu), validate=False).fmiVersion
+    kind = Fmpy3Instance if str(version).startswith("3.") else FmpyInstance
+    return kind(fmu, work_dir, instance_name)
+
+
+def checked_view(md: ModelDescription) -> ModelDescription:
+    """The description whose variables the checks name: FMI 3.0 split into elements, FMI 2.0 as it is."""
+    return element_view(md) if str(md.fmiVersion).startswith("3.") else md
 
 
 def real_inputs(md: ModelDescription):
@@ -103,14 +209,14 @@ def default_experiment(md: ModelDescription) -> Tuple[float, float]:
 def run_steps(fmu: FmpyInstance, t0: float, sizes: Sequence[float], inputs: Dict[int, float]) -> np.ndarray:
     """Set `inputs` before each step, step through `sizes` from t0; the Real outputs after each step,
     which must be finite (a step the FMU discards ends the run: `FmpyInstance.do_step`)."""
-    outputs = [v.valueReference for v in real_outputs(fmu.model_description)]
+    outputs = [v.valueReference for v in real_outputs(fmu.view)]
     rows, t = [], t0
     for size in sizes:
         if inputs:
-            fmu.slave.setReal(list(inputs), list(inputs.values()))
+            fmu.set_real(list(inputs), list(inputs.values()))
         fmu.do_step(t, size)
         t += size
-        rows.append(fmu.slave.getReal(outputs) if outputs else [])
+        rows.append(fmu.get_real(outputs) if outputs else [])
         require_finite(np.array(rows[-1:], dtype=float), [t])
     return np.array(rows, dtype=float)
 
