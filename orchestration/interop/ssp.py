@@ -24,9 +24,15 @@ Annotations element only the first Annotation (so ``org.openmodelica`` comes fir
 by their literal prefixes (``ssd:``, ``ssc:``, ``oms:``); and model names that are identifiers
 (``[a-zA-Z][a-zA-Z0-9_]*``), so the SSD's name is the scenario's name with ``.`` as ``_``.
 
-`read_ssp_system` reads such a package (or any SSP 1.0 package of FMI 2.0 co-simulation components
-in one flat system) back into the orchestrator's `system.SystemSpec`, so that the orchestrator can
-run it (``flexarm run --ssp FILE.ssp``).
+`read_ssp_system` reads such a package (or any SSP 1.0 package of FMI 2.0 or 3.0 co-simulation
+components in one flat system) back into the orchestrator's `system.SystemSpec`, so that the
+orchestrator can run it (``flexarm run --ssp FILE.ssp``).
+
+With FMI 3.0 components (``flexarm export-ssp --fmi-version 3``) the package is written the same way:
+the connectors and start values are named by element as the orchestrator sees an FMI 3.0 FMU
+(``tau[1]`` for the first element of the array ``tau``, `cosim.fmi3_elements`), since SSP 1.0 has
+no array connectors. The orchestrator runs such a package; fmpy's SSP simulation and other SSP 1.0
+tools need not (fmpy takes FMI 1.0 and 2.0 components only, `simulate_with_fmpy` says so).
 
 fmpy 0.3.32 simulates an SSP with ``fmpy.ssp.simulation.simulate_ssp``; `simulate_with_fmpy`
 calls it the way it needs to be called. Its limits:
@@ -57,6 +63,7 @@ calls it the way it needs to be called. Its limits:
 """
 from __future__ import annotations
 
+import io
 import math
 import shutil
 import types
@@ -378,6 +385,26 @@ def _slave_logging_to(run_log: FmpyRunLog) -> type:
     return FMU2SlaveLoggingToRunLog
 
 
+def component_fmi_versions(ssp: Path) -> Dict[str, str]:
+    """The fmiVersion of every FMU in the package, by its path in the package."""
+    versions = {}
+    with zipfile.ZipFile(ssp) as archive:
+        for name in archive.namelist():
+            if name.lower().endswith(".fmu"):
+                with zipfile.ZipFile(io.BytesIO(archive.read(name))) as fmu:
+                    versions[name] = fromstring(fmu.read("modelDescription.xml")).get("fmiVersion", "")
+    return versions
+
+
+def fmpy_cannot_simulate(ssp: Path) -> Optional[str]:
+    """Why ``simulate_ssp`` cannot run the package (an FMU of FMI 3.0 or later), or None."""
+    newer = sorted(name for name, version in component_fmi_versions(ssp).items() if not version.startswith(("1.", "2.")))
+    if newer:
+        return (f"fmpy's SSP simulation takes FMI 1.0 and 2.0 components only, not the FMI 3.0 "
+                f"{', '.join(Path(name).name for name in newer)} (flexarm run --ssp runs them)")
+    return None
+
+
 def simulate_with_fmpy(ssp: Path, stop_time: Optional[float] = None, step: Optional[float] = None,
                        run_log: Optional[FmpyRunLog] = None):
     """``fmpy.ssp.simulation.simulate_ssp`` with the SSD's start values, stop time and step (from the
@@ -388,8 +415,11 @@ def simulate_with_fmpy(ssp: Path, stop_time: Optional[float] = None, step: Optio
 
     fmpy's own code runs, with hooks local to this call (`_call_local`): its instantiate_fmu, do_step
     and free_fmu wrapped, its FMU2Slave logging into `run_log`, and the extraction of the package
-    recorded.
+    recorded. ConfigurationError for a package with FMI 3.0 components (`fmpy_cannot_simulate`).
     """
+    problem = fmpy_cannot_simulate(Path(ssp))
+    if problem is not None:
+        raise ConfigurationError(f"{ssp}: {problem}")
     stored = _stored_settings(Path(ssp))
     stop = stop_time if stop_time is not None else stored.stop_time
     step = step if step is not None else float(stored.scenario["stepSize"]) if "stepSize" in stored.scenario else None

@@ -46,7 +46,7 @@ from flexarm.orchestration.interop.check.harness import (
     require_finite,
     run_steps,
 )
-from flexarm.orchestration.interop.ssp import FmpyRunLog, read_ssp_system, simulate_with_fmpy
+from flexarm.orchestration.interop.ssp import FmpyRunLog, fmpy_cannot_simulate, read_ssp_system, simulate_with_fmpy
 
 OK, FAIL, SKIP, NA = "ok", "FAIL", "skip", "n/a"
 CHECKS = ("validate", "fmi", "c-host", "simulate", "lifecycle", "var-step", "deps", "state")
@@ -280,6 +280,9 @@ def check_ssp_validate(subject: Subject) -> Result:
 
 
 def check_ssp_simulate(subject: Subject) -> Result:
+    problem = fmpy_cannot_simulate(subject.path)
+    if problem is not None:
+        return Result(NA, problem)
     run_log = FmpyRunLog()
     try:
         result = simulate_with_fmpy(subject.path, stop_time=subject.stop_time, run_log=run_log)
