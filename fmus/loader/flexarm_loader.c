@@ -4,7 +4,8 @@
  * pythonfmu's binary (shipped next to this library as pythonfmu-export.so) runs the Python slave but
  * leaves the Python C-API symbols unresolved, so only a process that already holds Python can load it.
  * This library exports the complete FMI 2.0 co-simulation API and forwards every call to that binary,
- * loaded on the first fmi2Instantiate, after making Python available:
+ * loaded on the first fmi2Instantiate, after making Python available (flexarm_python.h, shared with
+ * the FMI 3.0 loader flexarm_loader3.c):
  *
  *  - if the process has no Python (no Py_IsInitialized symbol), it loads libpython with RTLD_GLOBAL from
  *    $FLEXARM_LIBPYTHON, else from LIBPYTHON in resources/flexarm_python.txt, written at build time;
@@ -20,7 +21,7 @@
  * While pythonfmu's binary constructs the Python slave (in fmi2Instantiate and fmi2Reset), the slave
  * finds this library (already loaded, by its path binaries/linux64/<model>.so next to the FMU's
  * resources) and calls flexarm_loader_attach with the address of a flexarm_shared block it owns and
- * keeps for its lifetime (fmus/base/fast_path.py). The block holds the slave's time, whether it is in
+ * keeps for its lifetime (fmus/base/fast_path.py; the struct is in flexarm_shared.h). The block holds the slave's time, whether it is in
  * Step Mode and, from its first entry into Step Mode on, per value reference the address of its Real
  * value in the slave's buffer, its role and its bounds, plus the slave's native step and refresh
  * functions, if it has them. While `stepping` is set:
@@ -52,6 +53,8 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "flexarm_python.h"
+#include "flexarm_shared.h"
 #include "fmi2_api.h"
 
 #define FMI2_EXPORT __attribute__((visibility("default")))
@@ -123,7 +126,6 @@
       (inst->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint))
 
 #define INNER_LIBRARY "pythonfmu-export.so"
-#define PYTHON_SETTINGS "flexarm_python.txt"
 
 /* ---- the inner binary's entry points ------------------------------------------------------------- */
 #define POINTER_MEMBER(name, params, args) fmi2Status(*name) params;
@@ -150,24 +152,8 @@ static void (*inner_finalize)(void);
 
 static void release_python_state(void) { inner_finalize(); }
 
-/* ---- the block a Python slave shares with this library (fmus/base/fast_path.py, SharedBlock) -------- */
-#define FLEXARM_SHARED_VERSION 1
+/* ---- the roles of the value references in the block a Python slave shares (flexarm_shared.h) ------ */
 enum { ROLE_NONE = 0, ROLE_READ = 1, ROLE_INPUT = 2, ROLE_COMPUTED = 3 };
-
-typedef struct {
-    uint32_t version;             /* FLEXARM_SHARED_VERSION */
-    int32_t stepping;             /* nonzero while the slave is in Step Mode and the tables below exist */
-    double time;                  /* the slave's time (its only copy) */
-    double time_rtol, time_atol;  /* fmi2DoStep's communication point must be within these of `time` */
-    size_t n_vr;                  /* value references 0 .. n_vr - 1 */
-    double *const *real;          /* per value reference: address of its Real value in the slave's buffer */
-    const uint8_t *role;          /* per value reference: ROLE_* (ROLE_NONE: not served) */
-    const double *low, *high;     /* per value reference: the bounds of a value set (+-inf when none) */
-    int (*step)(void *context, double h); /* the whole step, 0 when taken; NULL: Python steps */
-    void *step_context;
-    int (*refresh)(void *context); /* brings the ROLE_COMPUTED outputs up to date, 0 on success */
-    void *refresh_context;
-} flexarm_shared;
 
 /* ---- one instance ---------------------------------------------------------------------------------- */
 typedef struct {
@@ -310,78 +296,24 @@ static char *uri_to_path(const char *uri) {
     return path;
 }
 
-/* Value of `key` in the KEY=VALUE file resources/flexarm_python.txt, copied into `value`; 0 if absent. */
-static int python_setting(const char *resources, const char *key, char *value, size_t size) {
-    char file[4096], line[8192];
-    snprintf(file, sizeof file, "%s/%s", resources, PYTHON_SETTINGS);
-    FILE *f = fopen(file, "r");
-    if (!f) return 0;
-    int found = 0;
-    size_t key_length = strlen(key);
-    while (!found && fgets(line, sizeof line, f)) {
-        line[strcspn(line, "\r\n")] = '\0';
-        if (strncmp(line, key, key_length) == 0 && line[key_length] == '=' && line[key_length + 1]) {
-            snprintf(value, size, "%s", line + key_length + 1);
-            found = 1;
-        }
-    }
-    fclose(f);
-    return found;
-}
-
-/* Makes the Python C API available to the inner binary; returns an error text or NULL. */
-static const char *provide_python(const char *resources, char *error, size_t size) {
-    if (dlsym(RTLD_DEFAULT, "Py_IsInitialized")) return NULL;
-    char value[8192];
-    const char *names[] = {"PYTHONHOME", "PYTHONPATH"};
-    for (int i = 0; i < 2; i++)
-        if (!getenv(names[i]) && python_setting(resources, names[i], value, sizeof value))
-            setenv(names[i], value, 0);
-    const char *library = getenv("FLEXARM_LIBPYTHON");
-    if (!library || !*library) {
-        if (!python_setting(resources, "LIBPYTHON", value, sizeof value)) {
-            snprintf(error, size, "no Python in this process and no LIBPYTHON in %s/%s; set FLEXARM_LIBPYTHON "
-                     "to the path of a shared libpython", resources, PYTHON_SETTINGS);
-            return error;
-        }
-        library = value;
-    }
-    if (!dlopen(library, RTLD_NOW | RTLD_GLOBAL)) {
-        snprintf(error, size, "cannot load libpython (%s); set FLEXARM_LIBPYTHON to a shared libpython", dlerror());
-        return error;
-    }
-    return NULL;
-}
-
 /* Loads the inner binary next to this library; returns an error text or NULL. */
 static const char *load_inner(char *error, size_t size) {
-    Dl_info self;
-    char path[4096];
-    if (!dladdr((void *)&load_inner, &self) || !self.dli_fname) {
-        snprintf(error, size, "cannot locate the FMU's binary directory");
-        return error;
-    }
-    const char *slash = strrchr(self.dli_fname, '/');
-    int directory_length = slash ? (int)(slash - self.dli_fname) : 1;
-    snprintf(path, sizeof path, "%.*s/%s", directory_length, slash ? self.dli_fname : ".", INNER_LIBRARY);
-    void *handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!handle) {
-        snprintf(error, size, "cannot load %s: %s", path, dlerror());
-        return error;
-    }
+    char own[4096];
+    void *handle = flexarm_open_beside((const void *)&load_inner, INNER_LIBRARY, own, sizeof own, error, size);
+    if (!handle) return error;
 #define LOAD_SYMBOL(name, params, args) *(void **)&inner.name = dlsym(handle, #name);
     LOAD_SYMBOL(fmi2Instantiate, , )
     LOAD_SYMBOL(fmi2FreeInstance, , )
     FMI2_FORWARDED(LOAD_SYMBOL)
     FMI2_SERVED(LOAD_SYMBOL)
 #define CHECK_SYMBOL(name, params, args) \
-    if (!inner.name) { snprintf(error, size, "%s lacks %s", path, #name); return error; }
+    if (!inner.name) { snprintf(error, size, "%s beside %s lacks %s", INNER_LIBRARY, own, #name); return error; }
     CHECK_SYMBOL(fmi2Instantiate, , )
     CHECK_SYMBOL(fmi2FreeInstance, , )
     FMI2_FORWARDED(CHECK_SYMBOL)
     FMI2_SERVED(CHECK_SYMBOL)
     *(void **)&inner_finalize = dlsym(handle, "finalizePythonInterpreter");
-    if (inner_finalize && dlopen(self.dli_fname, RTLD_NOW | RTLD_NODELETE)) atexit(release_python_state);
+    if (inner_finalize && dlopen(own, RTLD_NOW | RTLD_NODELETE)) atexit(release_python_state);
     return NULL;
 }
 
@@ -389,7 +321,7 @@ static const char *prepare(const char *resources, char *error, size_t size) {
     const char *problem = NULL;
     pthread_mutex_lock(&load_lock);
     if (!inner_loaded) {
-        problem = provide_python(resources, error, size);
+        problem = flexarm_provide_python(resources, error, size);
         if (!problem) problem = load_inner(error, size);
         inner_loaded = problem == NULL;
     }
