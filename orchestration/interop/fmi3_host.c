@@ -21,6 +21,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "c_host_common.h"
 #include "fmi3FunctionTypes.h"
 
 #define MAX_ITEMS 256
@@ -97,33 +98,12 @@ static int parse_elements(const char *text, Elements *out) {
     return 1;
 }
 
-static void *symbol(void *library, const char *name) {
-    void *f = dlsym(library, name);
-    if (!f) {
-        fprintf(stderr, "missing symbol %s\n", name);
-        exit(1);
-    }
-    return f;
-}
-
-#define CHECK(call)                                                               \
-    do {                                                                          \
-        fmi3Status status_ = (call);                                              \
-        if (status_ != fmi3OK) {                                                  \
-            fprintf(stderr, "%s returned status %d\n", #call, (int)status_);      \
-            return 1;                                                             \
-        }                                                                         \
-    } while (0)
-
 int main(int argc, char **argv) {
-    if (argc < 10 || argc > 11) {
-        fprintf(stderr, "usage: %s UNZIP_DIR MODEL TOKEN START STEP N_STEPS RUNS INPUTS OUTPUTS [REJECTED]\n",
-                argv[0]);
-        return 2;
-    }
-    const char *unzip_dir = argv[1], *model = argv[2], *token = argv[3];
-    double start = atof(argv[4]), step = atof(argv[5]);
-    int n_steps = atoi(argv[6]), runs = atoi(argv[7]);
+    RunSettings settings;
+    if (!read_settings(argc, argv, "TOKEN", &settings)) return 2;
+    const char *unzip_dir = settings.unzip_dir, *model = settings.model, *token = settings.token;
+    double start = settings.start, step = settings.step;
+    int n_steps = settings.n_steps, runs = settings.runs;
     static Arrays inputs, rejected;
     static Elements outputs;
     if (!parse_arrays(argv[8], &inputs) || !parse_elements(argv[9], &outputs) ||

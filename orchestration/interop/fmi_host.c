@@ -22,6 +22,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "c_host_common.h"
 #include "fmi2_api.h"
 
 #define MAX_VARIABLES 256
@@ -67,33 +68,12 @@ static int parse_list(const char *text, int with_values, Assignments *out) {
     return 1;
 }
 
-static void *symbol(void *library, const char *name) {
-    void *f = dlsym(library, name);
-    if (!f) {
-        fprintf(stderr, "missing symbol %s\n", name);
-        exit(1);
-    }
-    return f;
-}
-
-#define CHECK(call)                                                               \
-    do {                                                                          \
-        fmi2Status status_ = (call);                                              \
-        if (status_ != fmi2OK) {                                                  \
-            fprintf(stderr, "%s returned status %d\n", #call, (int)status_);      \
-            return 1;                                                             \
-        }                                                                         \
-    } while (0)
-
 int main(int argc, char **argv) {
-    if (argc < 10 || argc > 11) {
-        fprintf(stderr, "usage: %s UNZIP_DIR MODEL GUID START STEP N_STEPS RUNS INPUTS OUTPUTS [REJECTED]\n",
-                argv[0]);
-        return 2;
-    }
-    const char *unzip_dir = argv[1], *model = argv[2], *guid = argv[3];
-    double start = atof(argv[4]), step = atof(argv[5]);
-    int n_steps = atoi(argv[6]), runs = atoi(argv[7]);
+    RunSettings settings;
+    if (!read_settings(argc, argv, "GUID", &settings)) return 2;
+    const char *unzip_dir = settings.unzip_dir, *model = settings.model, *guid = settings.token;
+    double start = settings.start, step = settings.step;
+    int n_steps = settings.n_steps, runs = settings.runs;
     Assignments inputs, outputs, rejected = {0};
     if (!parse_list(argv[8], 1, &inputs) || !parse_list(argv[9], 0, &outputs) ||
         (argc == 11 && !parse_list(argv[10], 1, &rejected))) {

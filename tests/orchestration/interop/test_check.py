@@ -1,4 +1,5 @@
-"""flexarm check: the project's FMUs pass every check; broken copies of a modelDescription are caught."""
+"""flexarm check: the project's FMUs (FMI 2.0 and 3.0) pass every check; broken copies of a modelDescription
+are caught."""
 import argparse
 import xml.etree.ElementTree as ET
 import zipfile
@@ -20,6 +21,7 @@ from flexarm.orchestration.interop.check import (
     model_description_problems,
     passed,
 )
+from flexarm.orchestration.interop.check.fmi3_rules import fmi3_model_description_problems
 
 #: The checks that step the FMU.
 STEPPING = ("c-host", "simulate", "lifecycle", "var-step", "state")
@@ -43,14 +45,16 @@ def _output_unknown(root, name):
     return next(u for u in root.find("ModelStructure/Outputs") if u.get("index") == index)
 
 
-def _broken_copy(fmu, path, change):
-    """A copy of `fmu` at `path` whose modelDescription went through `change(root)`."""
+def _broken_copy(fmu, path, change=None, drop=()):
+    """A copy of `fmu` at `path` whose modelDescription went through `change(root)`, without the entries `drop`."""
     root = ET.fromstring(_xml(fmu))
-    change(root)
+    if change is not None:
+        change(root)
     with zipfile.ZipFile(fmu) as source, zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as target:
         for item in source.infolist():
-            data = ET.tostring(root) if item.filename == "modelDescription.xml" else source.read(item)
-            target.writestr(item, data)
+            if item.filename not in drop:
+                data = ET.tostring(root) if item.filename == "modelDescription.xml" else source.read(item)
+                target.writestr(item, data)
     return path
 
 
@@ -224,3 +228,99 @@ def test_command_exit_status(fmu_dir, tmp_path, capsys):
     assert "Broken.fmu fmi: FAIL: fmiModelDescription has no author" in capsys.readouterr().out
     args = parser.parse_args(["check", str(tmp_path / "missing.fmu")])
     assert args.handler(args) == 2
+
+
+# ---- FMI 3.0 FMUs --------------------------------------------------------------------------------
+
+def _variable3(root, name):
+    return next(v for v in root.find("ModelVariables") if v.get("name") == name)
+
+
+def _output3(root, name):
+    vr = _variable3(root, name).get("valueReference")
+    return next(u for u in root.find("ModelStructure").iter("Output") if u.get("valueReference") == vr)
+
+
+def test_every_check_passes_on_the_fmi3_fmus(fmu3_dir):
+    results = check_fmus(list(fmu3_dir.values()), stop_time=0.01)
+    report = format_report(results)
+    assert passed(results), report
+    for row in results.values():
+        assert row["validate"].status == row["fmi"].status == row["state"].status == OK, report
+        assert row["lifecycle"].status == row["var-step"].status == row["simulate"].status == OK, report
+        assert row["c-host"].status in (OK, SKIP), report
+    assert results[fmu3_dir["TipTrajectory"]]["deps"].status == NA      # no inputs
+    assert {results[fmu3_dir[m]]["deps"].status for m in ("FlexibleArm", "NNTipController")} == {OK}
+
+
+def test_project_fmi3_fmus_follow_the_fmi3_rules(fmu3_dir):
+    for model, fmu in fmu3_dir.items():
+        assert fmi3_model_description_problems(_xml(fmu)) == [], model
+
+
+def _drop_unit3(root):
+    del _variable3(root, "tau").attrib["unit"]
+
+
+def _dependency_on_an_output3(root):
+    _output3(root, "e").set("dependencies", _variable3(root, "tau").get("valueReference"))
+
+
+def _forgotten_output3(root):
+    structure = root.find("ModelStructure")
+    structure.remove(_output3(root, "V_norm"))
+
+
+def _short_start(root):
+    _variable3(root, "Kp").set("start", "160.0")
+
+
+def _continuous_integer(root):
+    _variable3(root, "W_norm").tag = "Int32"          # still variability continuous
+
+
+@pytest.mark.parametrize("change, problem", [
+    (_drop_unit3, "tau: a Float64 variable without unit"),
+    (_dependency_on_an_output3, "Output e: dependency valueReference"),
+    (_forgotten_output3, "ModelStructure/Output must list 4 variables in valueReference order; missing V_norm"),
+    (_short_start, "Kp: 1 start values for 2 elements"),
+    (_continuous_integer, "W_norm: only Float32 or Float64 variables can be continuous, not Int32"),
+])
+def test_broken_fmi3_model_descriptions_are_caught(fmu3_dir, change, problem):
+    root = ET.fromstring(_xml(fmu3_dir["NNTipController"]))
+    change(root)
+    problems = fmi3_model_description_problems(ET.tostring(root))
+    assert any(problem in p for p in problems), problems
+
+
+def test_broken_fmi3_fmus_fail_the_checks(fmu3_dir, tmp_path):
+    """An undeclared feedthrough fails ``deps`` (the check sets one element of an array), a missing
+    unit ``fmi``; an FMU whose inner binary is missing fails every check that runs it."""
+    def hide_feedthrough(root):
+        _output3(root, "e").set("dependencies", "")
+        _output3(root, "e").attrib.pop("dependenciesKind")
+    hidden = _broken_copy(fmu3_dir["NNTipController"], tmp_path / "Hidden.fmu", hide_feedthrough)
+    no_unit = _broken_copy(fmu3_dir["TipTrajectory"], tmp_path / "NoUnit.fmu",
+                           lambda root: _variable3(root, "y_d").attrib.pop("unit"))
+    no_binary = _broken_copy(fmu3_dir["TipTrajectory"], tmp_path / "NoBinary.fmu",
+                             drop=("binaries/x86_64-linux/pythonfmu3-export.so",))
+    results = check_fmus([hidden, no_unit, no_binary], stop_time=0.01)
+    report = format_report(results)
+    assert not passed(results)
+    assert results[hidden]["fmi"].status == OK
+    assert results[hidden]["deps"].status == FAIL and "e[1] changes with y[1]" in results[hidden]["deps"].detail
+    assert results[no_unit]["fmi"].status == FAIL and "y_d: a Float64 variable without unit" in \
+        results[no_unit]["fmi"].detail
+    row = results[no_binary]
+    assert row["validate"].status == row["fmi"].status == OK, report
+    assert {row[name].status for name in STEPPING if row[name].status != SKIP} == {FAIL}, report
+    assert list(row) == list(CHECKS)
+
+
+
+def test_a_model_in_both_versions_gets_two_rows_told_apart(fmu_dir, fmu3_dir):
+    fmus = [fmu_dir["TipTrajectory"], fmu3_dir["TipTrajectory"]]
+    rows = format_report(check_fmus(fmus, checks=("validate", "fmi"))).splitlines()[1:]
+    assert [row.split()[0] for row in rows] == [f"{path.parent.name}/TipTrajectory.fmu" for path in fmus]
+    assert fmus[0].parent.name != fmus[1].parent.name
+    assert all(row.split()[1:] == ["ok", "ok"] for row in rows)
