@@ -55,4 +55,13 @@ static int read_settings(int argc, char **argv, const char *token_name, RunSetti
     return 1;
 }
 
+/* dlopen of the FMU's library <unzip_dir>/binaries/<platform>/<model>.so; NULL, said on stderr, if it fails. */
+static void *open_fmu_library(const RunSettings *settings, const char *platform) {
+    char path[4096];
+    snprintf(path, sizeof path, "%s/binaries/%s/%s.so", settings->unzip_dir, platform, settings->model);
+    void *library = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!library) fprintf(stderr, "cannot load %s: %s\n", path, dlerror());
+    return library;
+}
+
 #endif

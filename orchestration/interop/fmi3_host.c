@@ -101,9 +101,7 @@ static int parse_elements(const char *text, Elements *out) {
 int main(int argc, char **argv) {
     RunSettings settings;
     if (!read_settings(argc, argv, "TOKEN", &settings)) return 2;
-    const char *unzip_dir = settings.unzip_dir, *model = settings.model, *token = settings.token;
-    double start = settings.start, step = settings.step;
-    int n_steps = settings.n_steps, runs = settings.runs;
+    const double start = settings.start, step = settings.step;
     static Arrays inputs, rejected;
     static Elements outputs;
     if (!parse_arrays(argv[8], &inputs) || !parse_elements(argv[9], &outputs) ||
@@ -112,14 +110,10 @@ int main(int argc, char **argv) {
         return 2;
     }
 
-    char path[4096], resources[4096];
-    snprintf(path, sizeof path, "%s/binaries/x86_64-linux/%s.so", unzip_dir, model);
-    snprintf(resources, sizeof resources, "%s/resources/", unzip_dir);
-    void *library = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!library) {
-        fprintf(stderr, "cannot load %s: %s\n", path, dlerror());
-        return 1;
-    }
+    char resources[4096];
+    snprintf(resources, sizeof resources, "%s/resources/", settings.unzip_dir);
+    void *library = open_fmu_library(&settings, "x86_64-linux");
+    if (!library) return 1;
     fmi3InstantiateCoSimulationTYPE *instantiate = symbol(library, "fmi3InstantiateCoSimulation");
     fmi3FreeInstanceTYPE *free_instance = symbol(library, "fmi3FreeInstance");
     fmi3EnterInitializationModeTYPE *enter = symbol(library, "fmi3EnterInitializationMode");
@@ -130,8 +124,8 @@ int main(int argc, char **argv) {
     fmi3ResetTYPE *reset = symbol(library, "fmi3Reset");
     fmi3TerminateTYPE *terminate = symbol(library, "fmi3Terminate");
 
-    fmi3Instance c = instantiate("host", token, resources, fmi3False, fmi3True, fmi3False, fmi3False, NULL, 0, NULL,
-                                 log_message, NULL);
+    fmi3Instance c = instantiate("host", settings.token, resources, fmi3False, fmi3True, fmi3False, fmi3False, NULL,
+                                 0, NULL, log_message, NULL);
     if (!c) {
         fprintf(stderr, "fmi3InstantiateCoSimulation failed\n");
         return 1;
@@ -140,7 +134,7 @@ int main(int argc, char **argv) {
     printf("run,time");
     for (size_t i = 0; i < outputs.n; i++) printf(",%u:%zu", outputs.vr[i], outputs.position[i]);
     printf("\n");
-    for (int run = 0; run < runs; run++) {
+    for (int run = 0; run < settings.runs; run++) {
         if (run > 0) CHECK(reset(c));
         CHECK(enter(c, fmi3False, 0.0, start, fmi3False, 0.0));
         CHECK(leave(c));
@@ -153,7 +147,7 @@ int main(int argc, char **argv) {
                 return 1;
             }
         }
-        for (int k = 0; k <= n_steps; k++) {
+        for (int k = 0; k <= settings.n_steps; k++) {
             double time = start + k * step;
             if (k > 0) {
                 for (size_t i = 0; i < inputs.n; i++)

@@ -71,9 +71,7 @@ static int parse_list(const char *text, int with_values, Assignments *out) {
 int main(int argc, char **argv) {
     RunSettings settings;
     if (!read_settings(argc, argv, "GUID", &settings)) return 2;
-    const char *unzip_dir = settings.unzip_dir, *model = settings.model, *guid = settings.token;
-    double start = settings.start, step = settings.step;
-    int n_steps = settings.n_steps, runs = settings.runs;
+    const double start = settings.start, step = settings.step;
     Assignments inputs, outputs, rejected = {0};
     if (!parse_list(argv[8], 1, &inputs) || !parse_list(argv[9], 0, &outputs) ||
         (argc == 11 && !parse_list(argv[10], 1, &rejected))) {
@@ -81,14 +79,10 @@ int main(int argc, char **argv) {
         return 2;
     }
 
-    char path[4096], resources[4096];
-    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", unzip_dir, model);
-    snprintf(resources, sizeof resources, "file://%s/resources", unzip_dir);
-    void *library = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!library) {
-        fprintf(stderr, "cannot load %s: %s\n", path, dlerror());
-        return 1;
-    }
+    char resources[4096];
+    snprintf(resources, sizeof resources, "file://%s/resources", settings.unzip_dir);
+    void *library = open_fmu_library(&settings, "linux64");
+    if (!library) return 1;
     fmi2Component (*instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String, const fmi2CallbackFunctions *,
                                  fmi2Boolean, fmi2Boolean) = symbol(library, "fmi2Instantiate");
     void (*free_instance)(fmi2Component) = symbol(library, "fmi2FreeInstance");
@@ -105,7 +99,8 @@ int main(int argc, char **argv) {
     fmi2Status (*terminate)(fmi2Component) = symbol(library, "fmi2Terminate");
 
     fmi2CallbackFunctions callbacks = {log_message, calloc, free, NULL, NULL};
-    fmi2Component c = instantiate("host", fmi2CoSimulation, guid, resources, &callbacks, fmi2False, fmi2True);
+    fmi2Component c =
+        instantiate("host", fmi2CoSimulation, settings.token, resources, &callbacks, fmi2False, fmi2True);
     if (!c) {
         fprintf(stderr, "fmi2Instantiate failed\n");
         return 1;
@@ -114,7 +109,7 @@ int main(int argc, char **argv) {
     printf("run,time");
     for (size_t i = 0; i < outputs.n; i++) printf(",%u", outputs.vr[i]);
     printf("\n");
-    for (int run = 0; run < runs; run++) {
+    for (int run = 0; run < settings.runs; run++) {
         if (run > 0) CHECK(reset(c));
         CHECK(setup(c, fmi2False, 0.0, start, fmi2False, 0.0));
         CHECK(enter(c));
@@ -127,7 +122,7 @@ int main(int argc, char **argv) {
                 return 1;
             }
         }
-        for (int k = 0; k <= n_steps; k++) {
+        for (int k = 0; k <= settings.n_steps; k++) {
             double time = start + k * step;
             if (k > 0) {
                 if (inputs.n) CHECK(set_real(c, inputs.vr, inputs.n, inputs.value));
