@@ -83,9 +83,10 @@ class FmuUnit:
         self.log.append((status, text))
 
     def quoted_log(self) -> List[str]:
-        """The newest lines logged at fmi2Error or worse, else the newest lines of any status."""
+        """The newest lines logged at fmi2Error or worse, else the newest lines of any status; a line
+        logged again (a step taken again after its state was set back) is quoted once."""
         serious = [t for s, t in self.log if s >= fmi2Error]
-        chosen = serious if serious else [t for _, t in self.log]
+        chosen = list(dict.fromkeys(serious if serious else [t for _, t in self.log]))
         return chosen[-LOG_LINES_QUOTED:]
 
     def warnings(self) -> List[str]:

@@ -131,3 +131,6 @@ def test_lewis_case_1_diverges_when_the_monolithic_run_does(runs):
     assert implicit["status"] == monolithic["status"] == DIVERGED
     assert abs(implicit["t_end"] - monolithic["t_end"]) <= 0.25 * monolithic["t_end"]
     assert "fmi2Discard" in implicit["message"] and implicit["t_end"] > 0.03
+    # the plant's deflection warning, logged again when a step is taken again after a rollback, is
+    # quoted once in the message
+    assert implicit["message"].count("passed deflection_ratio_limit") == 1
