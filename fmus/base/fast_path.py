@@ -102,6 +102,11 @@ class FastPath:
         self._tables: Tuple[ctypes.Array, ...] = ()
         self._scalars: Sequence[ScalarVariableSpec] = ()
 
+    @property
+    def time_address(self) -> int:
+        """Address of the slave's time in the block, for C code that reads it."""
+        return ctypes.addressof(self.block) + SharedBlock.time.offset
+
     def attach(self, resources: Optional[str], model: str, platform: str = "linux64") -> bool:
         """Hand the block to the FMU's loader, if this slave is being constructed by it; whether it was.
 

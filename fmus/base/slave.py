@@ -173,6 +173,11 @@ class FlexarmSlave(Fmi2Slave):
         self._fast.block.time = value
 
     @property
+    def time_address(self) -> int:
+        """Address of `time` (a C double in the block shared with the loader), for C code that reads it."""
+        return self._fast.time_address
+
+    @property
     def state(self) -> str:
         """The FMI state (:mod:`.lifecycle`); entering Step Mode lets the loader serve calls."""
         return self._fmi_state

@@ -57,9 +57,11 @@ class Trajectory:
         if self.profile == QUINTIC:
             u = np.clip(t / self.t_switch, 0.0, 1.0)
             moving = (t > 0.0) & (t < self.t_switch)
-            p = u ** 3 * (10.0 + u * (-15.0 + 6.0 * u))
-            dp = moving * 30.0 * u ** 2 * (1.0 - u) ** 2 / self.t_switch
-            ddp = moving * 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / self.t_switch ** 2
+            # powers as products: numpy's ``**`` is libm's pow for one time and a product for an array of
+            # times, which differ in the last bit; products give the same bits here and in the C twin
+            p = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+            dp = moving * 30.0 * (u * u) * ((1.0 - u) * (1.0 - u)) / self.t_switch
+            ddp = moving * 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (self.t_switch * self.t_switch)
             return amp * p, amp * dp, amp * ddp
         # PAPER and SINUSOID: a sinusoid held from t_switch on
         omega = 2.0 * math.pi * self.frequency.reshape(amp.shape)

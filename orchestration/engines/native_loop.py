@@ -1,8 +1,9 @@
 """The closed loop and the monolithic engine's integration loop in C (``native/``), loaded with ctypes.
 
 ``native/closed_loop.c`` is the C twin of `closed_loop.ClosedLoop`'s right-hand side, switching functions,
-divergence rule and recorded signals (with the controllers' laws, ``fmus/controller/native/nn_laws.c``,
-compiled in, and the plant's generated terms called in the plant's own library); ``native/loop_integrator.c``
+divergence rule and recorded signals (with the controllers' laws, ``fmus/controller/native/nn_laws.c``, and
+the trajectory, ``fmus/reference/native/trajectory.c``, compiled in, and the plant's generated terms called
+in the plant's own library); ``native/loop_integrator.c``
 is the twin of `monolithic`'s integration with scipy's RK45. The library is compiled on first use into the
 cache of `flexarm.fmus.c_compiler` (the engine is not an FMU: nothing is bundled); without a C compiler
 `compiled` gives None and the engine runs its Python twins.
@@ -18,13 +19,16 @@ import numpy as np
 from flexarm.fmus import c_compiler
 from flexarm.fmus.controller import native_library as controller_library
 from flexarm.fmus.plant import native_library as plant_library
+from flexarm.fmus.reference import native_library as trajectory_library
 from flexarm.orchestration.engines.scenarios import CONTROLLER, PLANT, TRAJECTORY
 from flexarm.orchestration.errors import ConfigurationError
 
 SOURCE_DIR = Path(__file__).resolve().parent / "native"
-SOURCES = (controller_library.SOURCE_DIR / "nn_laws.c", SOURCE_DIR / "closed_loop.c", SOURCE_DIR / "loop_integrator.c")
-HEADERS = (*plant_library.HEADERS, *controller_library.HEADERS, SOURCE_DIR / "closed_loop.h")
-INCLUDE_DIRS = (plant_library.SOURCE_DIR, controller_library.SOURCE_DIR, SOURCE_DIR)
+SOURCES = (controller_library.SOURCE_DIR / "nn_laws.c", trajectory_library.SOURCE_DIR / "trajectory.c",
+           SOURCE_DIR / "closed_loop.c", SOURCE_DIR / "loop_integrator.c")
+HEADERS = (*plant_library.HEADERS, *controller_library.HEADERS, *trajectory_library.HEADERS,
+           SOURCE_DIR / "closed_loop.h")
+INCLUDE_DIRS = (plant_library.SOURCE_DIR, controller_library.SOURCE_DIR, trajectory_library.SOURCE_DIR, SOURCE_DIR)
 LIBRARY_NAME = "libflexarm_loop" + c_compiler.LIBRARY_SUFFIX
 
 #: Statuses of ``cl_advance`` (loop_integrator.c).
@@ -54,8 +58,8 @@ class LoopSpec(ctypes.Structure):
                 ("damping", _double_p), ("output", _double_p), ("tip", _double_p), ("tip_slope", _double_p),
                 ("length", _pair), ("alpha", ctypes.c_double), ("divergence_ratio", ctypes.c_double),
                 ("law", controller_library.LawGains), ("switching", ctypes.c_int), ("gains", _pair),
-                ("sliding_omega", ctypes.c_double), ("profile", ctypes.c_int), ("t_switch", ctypes.c_double),
-                ("amplitude", _pair), ("frequency", _pair), ("phase", _pair), ("left_limit", ctypes.c_double)]
+                ("sliding_omega", ctypes.c_double), ("trajectory", trajectory_library.TrajectoryParameters),
+                ("left_limit", ctypes.c_double)]
 
 
 class ModeSpec(ctypes.Structure):
@@ -139,14 +143,12 @@ class CompiledLoop:
         tip_slope[2:2 + model.n_modes[0]] = model.modes[0].tip_slope
         self._arrays = [np.ascontiguousarray(a, dtype=float) for a in (
             model.terms_parameters, np.diag(model.K), np.diag(model.D), loop.C, tip, tip_slope)]
-        trajectory = loop.trajectory
         self.spec = LoopSpec(*model.n_modes, mass_and_bias, *map(c_compiler.pointer, self._arrays),
                              length=_pair(*model.params.l), alpha=loop.alpha, divergence_ratio=loop.divergence_ratio,
                              law=controller_library.law_gains(loop.law), switching=int(loop.switching),
                              gains=_pair(*(loop.gains if loop.gains is not None else (0.0, 0.0))),
-                             sliding_omega=sliding_omega, profile=trajectory.profile, t_switch=trajectory.t_switch,
-                             amplitude=_pair(*trajectory.amplitude), frequency=_pair(*trajectory.frequency),
-                             phase=_pair(*trajectory.phase), left_limit=np.inf)
+                             sliding_omega=sliding_omega, trajectory=trajectory_library.parameters(loop.trajectory),
+                             left_limit=np.inf)
         self._spec_p = ctypes.byref(self.spec)
         self.n_q = n
         self.n_states = lib.cl_n_states(self._spec_p)

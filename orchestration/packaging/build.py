@@ -36,6 +36,7 @@ from flexarm.fmus.base.about import PACKAGE_VERSION
 from flexarm.fmus.c_compiler import find_c_compiler
 from flexarm.fmus.controller import native_library as controller_library
 from flexarm.fmus.plant import native_library
+from flexarm.fmus.reference import native_library as trajectory_library
 from flexarm.orchestration.errors import BuildError
 
 #: Every FMU of the project: (model name = class name = modelIdentifier, module defining the class).
@@ -325,6 +326,7 @@ def add_native_libraries(module: str) -> Callable[[Path], None]:
     def add(package_dir: Path) -> None:
         _add_plant_library(package_dir, module)
         _add_controller_library(package_dir, module)
+        _add_trajectory_library(package_dir, module)
     return add
 
 
@@ -363,6 +365,20 @@ def _add_controller_library(package_dir: Path, module: str) -> None:
         warnings.warn("no C compiler: the controller FMUs will run their slow plain-Python laws")
         return
     shutil.copy2(library, package_dir / "controller" / "native" / controller_library.LIBRARY_NAME)
+
+
+def _add_trajectory_library(package_dir: Path, module: str) -> None:
+    """Put the compiled trajectory library (see fmus.reference.native_library) into the trajectory's FMU.
+
+    Without a C compiler the FMU computes its outputs in Python, and every step goes through Python.
+    """
+    if not module.startswith("flexarm.fmus.reference."):
+        return
+    library = trajectory_library.cached_library()
+    if library is None:
+        warnings.warn("no C compiler: TipTrajectory.fmu will compute its outputs in Python")
+        return
+    shutil.copy2(library, package_dir / "reference" / "native" / trajectory_library.LIBRARY_NAME)
 
 
 def build_fmus(out_dir: Path = Path("build/fmus"), force: bool = False) -> Dict[str, Path]:

@@ -15,34 +15,10 @@ int cl_n_states(const cl_loop *loop) { return 2 * cl_n_q(loop) + nn_n_states(loo
 
 int cl_work_size(const cl_loop *loop) { return nn_work_size(loop->law.h); }
 
-/* ---- trajectory (fmus/reference/trajectory.py, Trajectory.evaluate at one time) ------------------------ */
+/* ---- trajectory (fmus/reference/native/trajectory.c) ---------------------------------------------------- */
 void cl_desired(const cl_loop *loop, double t, int limited, double *desired) {
     if (limited && t >= loop->left_limit) t = nextafter(loop->left_limit, -INFINITY);
-    double *y = desired, *dy = desired + CL_JOINTS, *ddy = desired + 2 * CL_JOINTS;
-    const double T = loop->t_switch;
-    for (int i = 0; i < CL_JOINTS; i++) {
-        const double amp = loop->amplitude[i];
-        if (loop->profile == CL_STEP) {                /* y_id = A_i for t >= T, else 0 */
-            y[i] = amp * (t >= T ? 1.0 : 0.0);
-            dy[i] = ddy[i] = 0.0;
-        } else if (loop->profile == CL_QUINTIC) {      /* A_i p(t / T), p(u) = 10 u^3 - 15 u^4 + 6 u^5 */
-            const double u0 = t / T, u = u0 < 0.0 ? 0.0 : u0 > 1.0 ? 1.0 : u0;
-            const double moving = (t > 0.0 && t < T) ? 1.0 : 0.0;
-            const double p = pow(u, 3) * (10.0 + u * (-15.0 + 6.0 * u));
-            const double dp = moving * 30.0 * pow(u, 2) * pow(1.0 - u, 2) / T;
-            const double ddp = moving * 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / pow(T, 2);
-            y[i] = amp * p;
-            dy[i] = amp * dp;
-            ddy[i] = amp * ddp;
-        } else {                                       /* PAPER, SINUSOID: a sinusoid held from T on */
-            const double omega = 2.0 * M_PI * loop->frequency[i];
-            const double moving = t < T ? 1.0 : 0.0;
-            const double arg = omega * (t < T ? t : T) + loop->phase[i];
-            y[i] = amp * sin(arg);
-            dy[i] = moving * amp * omega * cos(arg);
-            ddy[i] = moving * -amp * (omega * omega) * sin(arg);
-        }
-    }
+    flexarm_trajectory_evaluate(&loop->trajectory, t, desired);
 }
 
 /* ---- small dense algebra --------------------------------------------------------------------------------- */

@@ -1,20 +1,20 @@
 /* The loop of Fig. 1 as one ODE in C: plant (eq. 1), NN controller (eq. 8-11) and trajectory together.
  *
- * The C twin of orchestration/engines/closed_loop.py (ClosedLoop) and of the plain trajectory
- * (fmus/reference/trajectory.py); see those modules for the equations, the Filippov modes and the state
- * s = [q, q_dot, z]. The integration loop built on it is loop_integrator.c.
+ * The C twin of orchestration/engines/closed_loop.py (ClosedLoop); see that module for the equations, the
+ * Filippov modes and the state s = [q, q_dot, z]. The trajectory is the TipTrajectory FMU's own C
+ * (fmus/reference/native/trajectory.c), the law the controllers' (nn_laws.c). The integration loop built on
+ * it is loop_integrator.c.
  */
 #ifndef FLEXARM_CLOSED_LOOP_H
 #define FLEXARM_CLOSED_LOOP_H
 
 #include "arm_terms.h"
 #include "nn_laws.h"
+#include "trajectory.h"
 
 #define CL_JOINTS 2
 #define CL_MAX_Q 10
 #define CL_MAX_MODES 4
-
-enum { CL_PAPER = 0, CL_STEP = 1, CL_SINUSOID = 2, CL_QUINTIC = 3 };   /* trajectory profiles */
 
 /* Everything the right-hand side needs; the arrays are owned by the caller. */
 typedef struct {
@@ -36,8 +36,7 @@ typedef struct {
     double gains[CL_JOINTS];
     double sliding_omega;       /* Baumgarte rate of a sliding constraint */
     /* trajectory */
-    int profile;
-    double t_switch, amplitude[CL_JOINTS], frequency[CL_JOINTS], phase[CL_JOINTS];
+    flexarm_trajectory trajectory;
     double left_limit;          /* the trajectory is evaluated at t >= left_limit as at its left limit; +inf: never */
 } cl_loop;
 

@@ -1,8 +1,8 @@
 """The loader's fast path: fmi2GetReal, fmi2SetReal and fmi2DoStep answered in C from the slave's buffer.
 
 Through fmpy on the project's FMUs and the demo FMU: the fast path answers the calls of a
-communication step of the plant and of both controllers, their direct-feedthrough torque included
-(the loader's counters say so), gives the same results bit for bit as the Python path
+communication step of the plant, of both controllers, their direct-feedthrough torque included, and
+of the trajectory, its outputs computed in C when read (the loader's counters say so), gives the same results bit for bit as the Python path
 (FLEXARM_NO_FAST_PATH=1) on short co-simulations and across FMU state rollbacks, and leaves every
 rule to Python: a value Python refuses, a bad step, a step Python discards, a parameter, a call out
 of Step Mode go to Python, which logs and refuses them, and nothing changes. What the fast path
@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from fmpy_host import FmpyInstance, status_of
 
+from flexarm.fmus.reference.trajectory import PAPER_T_SWITCH, Trajectory
 from flexarm.orchestration.engines.runner import run_scenario
 from flexarm.orchestration.engines.scenarios import make_scenario
 
@@ -67,6 +68,59 @@ def test_a_controller_step_and_its_torque_are_served_without_python(fmu_dir, tmp
             controller.slave.doStep(k * H, H)      # the weights' RK4 substeps in C
             controller.slave.getReal([controller.vr("W_norm")])
         assert _served(controller) == (10, 5, 5)
+
+
+def _trajectory_run(fmu: FmpyInstance, first: int, steps: int, h: float):
+    """The outputs after each of `steps` steps of size h from t = first h on."""
+    outputs = _outputs(fmu)
+    rows = []
+    for k in range(first, first + steps):
+        fmu.slave.doStep(k * h, h)
+        rows.append(fmu.slave.getReal(outputs))
+    return rows
+
+
+def test_a_trajectory_step_and_its_outputs_are_served_without_python(fmu_dir, tmp_path):
+    """The step only advances the time; the outputs are the trajectory at t + h, computed in C when read."""
+    h = 0.3
+    with FmpyInstance(fmu_dir["TipTrajectory"], tmp_path, "trajectory") as trajectory:
+        trajectory.initialize()
+        rows = np.array(_trajectory_run(trajectory, 0, 20, h))
+        assert _served(trajectory) == (20, 0, 20)
+    expected = np.array([np.concatenate(Trajectory().evaluate(k * h + h)) for k in range(20)])
+    np.testing.assert_array_max_ulp(rows, expected, maxulp=1)
+    assert 20 * h > PAPER_T_SWITCH and not rows[-1, 2:].any()      # held after t_switch
+
+
+def test_a_restored_trajectory_state_repeats_its_steps_bit_for_bit_on_both_paths(fmu_dir, tmp_path, monkeypatch):
+    h, runs = 0.07, []
+    for fast in (True, False):
+        if not fast:
+            monkeypatch.setenv("FLEXARM_NO_FAST_PATH", "1")
+        with FmpyInstance(fmu_dir["TipTrajectory"], tmp_path, f"trajectory_{fast}") as trajectory, \
+                FmpyInstance(fmu_dir["TipTrajectory"], tmp_path, f"other_{fast}") as other:
+            for fmu in (trajectory, other):
+                fmu.slave.setupExperiment(startTime=0.0)
+                fmu.slave.enterInitializationMode()
+                fmu.slave.setInteger([fmu.vr("profile")], [3])            # quintic, over 2 s
+                fmu.slave.setReal([fmu.vr("t_switch")], [2.0])
+                fmu.slave.exitInitializationMode()
+            _trajectory_run(trajectory, 0, 10, h)
+            state = trajectory.slave.getFMUstate()
+            ahead = _trajectory_run(trajectory, 10, 25, h)
+            trajectory.slave.setFMUstate(state)
+            again = _trajectory_run(trajectory, 10, 25, h)
+            serialized = trajectory.slave.serializeFMUstate(state)
+            trajectory.slave.freeFMUstate(state)
+            copied = other.slave.deSerializeFMUstate(serialized)
+            other.slave.setFMUstate(copied)
+            other.slave.freeFMUstate(copied)
+            elsewhere = _trajectory_run(other, 10, 25, h)
+            assert again == ahead and elsewhere == ahead
+            runs.append((ahead, _served(trajectory), _served(other)))
+    (fast_rows, fast_served, other_served), (slow_rows, slow_served, _) = runs
+    assert fast_rows == slow_rows and len({tuple(row) for row in fast_rows[:14]}) == 14    # moving until 2 s
+    assert fast_served == (60, 0, 60) and other_served == (25, 0, 25) and slow_served == (0, 0, 0)
 
 
 def test_without_the_fast_path_python_answers_every_call(fmu_dir, tmp_path, monkeypatch):

@@ -197,8 +197,9 @@ def test_source_digests_follow_what_each_fmu_carries(source_copy):
     loader, have it compiled into their binary)."""
     controllers = {"NNTipController", "LewisNNController"}
     expected = {"plant/native/integrator.c": {"FlexibleArm"}, "plant/native/arm_terms.h": {"FlexibleArm"},
-                "c_compiler.py": {"FlexibleArm"} | controllers, "controller/laws.py": controllers,
-                "reference/trajectory.py": {"TipTrajectory"}, "base/units.py": set(OWN_PART),
+                "c_compiler.py": set(OWN_PART), "controller/laws.py": controllers,
+                "reference/trajectory.py": {"TipTrajectory"}, "reference/native/trajectory.c": {"TipTrajectory"},
+                "base/units.py": set(OWN_PART),
                 "loader/flexarm_loader.c": set(OWN_PART)}
 
     def digests():
