@@ -2,7 +2,8 @@
 doStep in Python, the doSteps that the FMUs' loaders serve in C (the fast path, invisible to
 cProfile) with fmpy's layer around every doStep, get/set, writing results and the master loop
 itself (`profile_step`). The Gauss-Seidel master's steps in C (`cosim.native_steps`) call the FMUs
-without fmpy: their FMI calls count to the master loop, except the doSteps that run in Python."""
+without fmpy: the time of that C loop (the FMUs' steps and outputs in C, the loaders, the loop) is a
+part of its own, less the doSteps it calls that run in Python."""
 from __future__ import annotations
 
 import cProfile
@@ -59,13 +60,16 @@ def profile_step(scenario: Scenario, fmus, work_dir: Path) -> Dict[str, Any]:
     get_set = (cumulative_time(stats, "fmpy/fmi2.py", "fmi2GetReal", loop_file)
                + cumulative_time(stats, "fmpy/fmi2.py", "fmi2SetReal", loop_file))
     results = cumulative_time(stats, "orchestration/engines/runner.py", "row")
+    native_loop = cumulative_time(stats, "orchestration/cosim/native_steps.py", "run")
     loop = cumulative_time(stats, loop_file, "_run")
     total = cumulative_time(stats, loop_file, "simulate")
     parts = {f"{instance} doStep in Python": fmu_steps.get(instance, 0.0) for instance in sorted(instance_of.values())}
     parts["doStep in the loaders' fast path (C) and fmpy's layer"] = do_step - through_fmpy
     parts["get/set, output getters included"] = get_set
     parts["results (CSV, metrics)"] = results
-    parts["master loop itself"] = loop - do_step - get_set - results - (sum(fmu_steps.values()) - through_fmpy)
+    in_python_from_c = sum(fmu_steps.values()) - through_fmpy
+    parts["Gauss-Seidel steps in C (FMUs' C, loaders, loop)"] = native_loop - in_python_from_c
+    parts["master loop itself"] = loop - do_step - get_set - results - native_loop
     return {"scenario": scenario.name, "simulated_s": run["t_end"], "status": run["status"],
             "stepping_s": loop, "setup_s": total - loop, "parts_s": parts,
             "parts_share": {k: v / loop for k, v in parts.items()} if loop > 0 else {}}

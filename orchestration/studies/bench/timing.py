@@ -24,7 +24,9 @@ from flexarm.orchestration.engines.scenarios import Scenario
 
 class TimedSink:
     """A `master.RowSink` that passes rows on and notes when the first and the last row came, in wall
-    time and in the CPU time of the thread that runs the loop."""
+    time and in the CPU time of the thread that runs the loop. The CPU clock is read inside the wall
+    clock's interval (after it at the start, before it at the end): reading the thread's CPU time can
+    take tens of microseconds, which would otherwise count to the CPU time only."""
 
     def __init__(self, inner):
         self.inner = inner
@@ -38,7 +40,8 @@ class TimedSink:
 
     def row(self, t, values):
         self.inner.row(t, values)
-        self.last, self.cpu_last = time.perf_counter(), time.thread_time()
+        self.cpu_last = time.thread_time()
+        self.last = time.perf_counter()
         self.rows += 1
 
 

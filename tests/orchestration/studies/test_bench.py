@@ -111,7 +111,8 @@ def test_overhead_and_profile_are_consistent(quick_bench):
     assert profile["setup_s"] >= 0             # the stepping loop is a part of the whole simulate call
     parts = profile["parts_s"]
     assert {"plant doStep in Python", "controller doStep in Python", "trajectory doStep in Python",
-            "doStep in the loaders' fast path (C) and fmpy's layer", "master loop itself"} <= set(parts)
+            "doStep in the loaders' fast path (C) and fmpy's layer", "master loop itself",
+            "Gauss-Seidel steps in C (FMUs' C, loaders, loop)"} <= set(parts)
     # Each part is a share of the stepping time: none negative (a part counted twice would make the
     # remainders "binary layer" or "master loop itself" negative), none above the whole.
     assert all(0 <= seconds <= profile["stepping_s"] for seconds in parts.values()), parts
