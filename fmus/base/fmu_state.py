@@ -52,6 +52,7 @@ HEADER_REST = struct.Struct("<Q16sBBdddHIIII")
 HEADER_SIZE = PREFIX.size + HEADER_REST.size
 #: Header of one array of the internal state: length of its name, number of its dimensions.
 ENTRY = struct.Struct("<HB")
+_INT64 = struct.Struct("<q")
 
 
 class Snapshot(NamedTuple):
@@ -88,6 +89,9 @@ class StateLayout:
                        if kind is not float]
         self.n_others = sum(size for *_, size in self.others)
         self._others_format = struct.Struct(f"<{self.n_others}q")
+        #: per Integer and Boolean variable: its offset among the int64 values (bytes) and their format
+        self._others_read = [(8 * sum(size for *_, size in self.others[:k]), struct.Struct(f"<{size}q"))
+                             for k, (*_, size) in enumerate(self.others)]
         description = repr([sorted(real_layout.items()),
                             [(name, FMI_TYPES[kind], declared_shape(specs)) for name, (kind, specs) in declared.items()]])
         self.digest = hashlib.blake2b(self._model_bytes + b"\0" + description.encode(), digest_size=16).digest()
@@ -97,21 +101,17 @@ class StateLayout:
                others: Sequence[Any], warned: Set[str], internal: Mapping[str, np.ndarray]) -> bytes:
         """The snapshot of a slave: `others` are the values of the Integer and Boolean variables in the
         order of `self.others`, `internal` the slave's internal state."""
-        flat: List[int] = []
-        for (_, _, shape, _), value in zip(self.others, others):
-            flat += [int(value)] if shape == () else np.ravel(value).tolist()
-        warnings = "\n".join(sorted(warned)).encode("utf-8")
-        parts = [self._model_bytes, reals.tobytes(), self._others_format.pack(*flat), warnings,
-                 *(_encode_entry(name, internal[name]) for name in sorted(internal))]
-        length = HEADER_SIZE + sum(len(part) for part in parts)
-        parts.insert(0, HEADER_REST.pack(
-            length, self.digest, STATES.index(state), stop_time is not None, time, start_time,
+        # the Integer and Boolean values as int64, scalars packed and arrays converted (the same bytes)
+        others_bytes = b"".join(_INT64.pack(int(value)) if shape == () else np.asarray(value, dtype="<i8").tobytes()
+                                for (_, _, shape, _), value in zip(self.others, others))
+        warnings = "\n".join(sorted(warned)).encode("utf-8") if warned else b""
+        body = b"".join([self._model_bytes, reals.tobytes(), others_bytes, warnings,
+                         *(_encode_entry(name, internal[name]) for name in sorted(internal))])
+        header = HEADER_REST.pack(
+            HEADER_SIZE + len(body), self.digest, STATES.index(state), stop_time is not None, time, start_time,
             0.0 if stop_time is None else stop_time, len(self._model_bytes), reals.size, self.n_others,
-            len(warnings), len(internal)))
-        checksum = 0
-        for part in parts:
-            checksum = zlib.crc32(part, checksum)
-        return b"".join([PREFIX.pack(MAGIC, FORMAT_VERSION, checksum), *parts])
+            len(warnings), len(internal))
+        return b"".join([PREFIX.pack(MAGIC, FORMAT_VERSION, zlib.crc32(body, zlib.crc32(header))), header, body])
 
     # ---------------------------------------------------------------------------------- reading
     def decode(self, data: bytes, function: str = "fmi2SetFMUstate") -> Snapshot:
@@ -150,22 +150,25 @@ class StateLayout:
             if entries_at > len(data):
                 raise ValueError("its parts reach past its end")
             reals = np.frombuffer(data, dtype="<f8", count=n_reals, offset=position)
-            others = self._others(self._others_format.unpack_from(data, others_at))
+            others = self._others(data, others_at)
             warned = data[warned_at:entries_at].decode("utf-8")
             internal = _decode_entries(data, entries_at, n_entries)
         except (ValueError, struct.error) as error:
             raise refused(f"is corrupt: {error}")
-        return Snapshot(state=STATES[state_code], time=time, start_time=start_time,
-                        stop_time=stop_time if has_stop else None, reals=reals, others=others,
-                        warned=set(warned.split("\n")) if warned else set(), internal=internal)
+        return Snapshot(STATES[state_code], time, start_time, stop_time if has_stop else None, reals, others,
+                        set(warned.split("\n")) if warned else set(), internal)
 
-    def _others(self, values: Tuple[int, ...]) -> Dict[str, Any]:
-        """The Integer and Boolean variables from their flattened values: Python scalars or arrays."""
-        restored, position = {}, 0
-        for name, kind, shape, size in self.others:
-            chunk = values[position:position + size]
-            position += size
-            restored[name] = kind(chunk[0]) if shape == () else np.array(chunk, dtype=_DTYPES[kind]).reshape(shape)
+    def _others(self, data: bytes, position: int) -> Dict[str, Any]:
+        """The Integer and Boolean variables from their int64 values at `position` of `data`: Python
+        scalars or arrays of their own."""
+        restored = {}
+        for (name, kind, shape, _), (offset, values) in zip(self.others, self._others_read):
+            chunk = values.unpack_from(data, position + offset)
+            if shape == ():
+                restored[name] = kind(chunk[0])
+            else:
+                array = np.array(chunk, dtype=_DTYPES[kind])
+                restored[name] = array if len(shape) == 1 else array.reshape(shape)
         return restored
 
 
