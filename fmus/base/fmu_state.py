@@ -167,7 +167,7 @@ class StateLayout:
             if shape == ():
                 restored[name] = kind(chunk[0])
             else:
-                array = np.array(chunk, dtype=_DTYPES[kind])
+                array: np.ndarray = np.array(chunk, dtype=_DTYPES[kind])
                 restored[name] = array if len(shape) == 1 else array.reshape(shape)
         return restored
 
