@@ -36,7 +36,7 @@ class _Parser(argparse.ArgumentParser):
 def _parser(command: Optional[str] = None) -> argparse.ArgumentParser:
     """The parser; only the module of `command` (one of COMMAND_MODULES) is imported to register its own."""
     parser = _Parser(prog="flexarm", description="NN tip control of a two-link flexible arm, "
-                     "as FMI 2.0 co-simulation units.")
+                     "as FMI 2.0 and FMI 3.0 co-simulation units.")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module, help_line) in COMMAND_MODULES.items():
         if name == command:
