@@ -245,7 +245,7 @@ def test_runs_left_without_workers_are_lost_rows_with_the_reason(stand_ins, tmp_
 # -- 2. and 3. the client killed, interrupted, or killed in the middle of a row ---------------------------------
 
 STOPPED_CLIENT = """
-import os, signal, sys
+import os, signal, sys, time
 from flexarm.orchestration.cli import main
 from flexarm.orchestration.studies.sweep import table
 
@@ -264,6 +264,7 @@ def append_then_stop(self, row):
         os.kill(os.getpid(), signal.SIGKILL)
     if len(appended) == rows_before and how == "ctrl-c":    # as on a terminal: to the whole process group
         os.killpg(os.getpgrp(), signal.SIGINT)
+        time.sleep(10)      # the signal arrives here (at once, or late on a loaded machine), not in Dask's code
 
 table.RunTable.append = append_then_stop
 sys.exit(main(sys.argv[3:]))
