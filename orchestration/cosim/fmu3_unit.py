@@ -158,6 +158,10 @@ class Fmu3Unit(FmuUnit):
 
         return fmu.component, set_real, get_real, step
 
+    def feedthrough_functions(self):
+        """The set and get functions of `io_functions` (`FmuUnit.feedthrough_functions`)."""
+        return self.io_functions()[1:3]
+
     def close(self) -> List[str]:
         """Terminate and free the instance, remove the extracted files; returns problems met (no call
         after fmi3Fatal, no fmi3Terminate after fmi3Error)."""

@@ -158,6 +158,25 @@ class FmuUnit:
         fmu = self.slave
         return fmu.component, fmu.fmi2SetReal, fmu.fmi2GetReal, fmu.fmi2DoStep
 
+    def feedthrough_functions(self):
+        """fmi2SetReal and fmi2GetReal with the signatures of `io_functions`' and fmpy's status check
+        (FMICallException above fmi2Warning), calling the C functions directly: the same calls
+        without fmpy's per-call dispatch and logging hook (which this project does not set), for
+        the implicit master's tens of feedthrough evaluations per step."""
+        c_set_real, c_get_real = self.slave._functions["fmi2SetReal"], self.slave._functions["fmi2GetReal"]
+
+        def set_real(component, vr, n, values) -> None:
+            status = c_set_real(component, vr, n, values)
+            if status > fmi2Warning:
+                raise FMICallException("fmi2SetReal", status)
+
+        def get_real(component, vr, n, values) -> None:
+            status = c_get_real(component, vr, n, values)
+            if status > fmi2Warning:
+                raise FMICallException("fmi2GetReal", status)
+
+        return set_real, get_real
+
     def close(self) -> List[str]:
         """Terminate and free the instance, remove the extracted files; returns problems met.
 

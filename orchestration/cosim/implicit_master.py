@@ -135,10 +135,12 @@ def _nominal(port: Port, position: int) -> float:
 
 class _Feedthrough:
     """A follower evaluated through its direct feedthrough in the model: sets the inputs whose sources
-    depend on U (`sources`, row positions) and gets the outputs the model needs (`targets`)."""
+    depend on U (`sources`, row positions) and gets the outputs the model needs (`targets`), with the
+    unit's `feedthrough_functions` (called many times per step)."""
 
     def __init__(self, port: Port, sources: Sequence[int], targets: Sequence[int], view: np.ndarray):
         self.port, self.view = port, view
+        self.set_real, self.get_real = port.unit.feedthrough_functions()
         inputs = [(port.in_vr[i], j) for i, j in port.feeds if j in set(sources)]
         self.sources = np.array([j for _, j in inputs], int)
         self.targets = np.array([j for j in targets if port.offset <= j < port.offset + port.n_out], int)
@@ -152,9 +154,9 @@ class _Feedthrough:
 
     def set_inputs(self) -> None:
         if self.n_in:
-            self.in_view[:] = self.view[self.sources]
+            self.view.take(self.sources, out=self.in_view)
             try:
-                self.port.set_real(self.port.component, self.in_vr, self.n_in, self.in_buf)
+                self.set_real(self.port.component, self.in_vr, self.n_in, self.in_buf)
             except FMICallException as e:
                 raise StepFault(self.port, e) from None
 
@@ -162,10 +164,10 @@ class _Feedthrough:
         self.set_inputs()
         if self.n_out:
             try:
-                self.port.get_real(self.port.component, self.out_vr, self.n_out, self.out_buf)
+                self.get_real(self.port.component, self.out_vr, self.n_out, self.out_buf)
             except FMICallException as e:
                 raise StepFault(self.port, e) from None
-            self.view[self.targets] = self.out_view
+            self.view.put(self.targets, self.out_view)
 
 
 class _ImplicitRun:
@@ -336,7 +338,7 @@ class _ImplicitRun:
     def _interface_values(self) -> np.ndarray:
         """The interface outputs in the row, corrected by the drift while the trailing followers
         have not stepped."""
-        values = self.view[self.interface].copy()
+        values = self.view.take(self.interface)
         return values if self.trailed else values + self.drift
 
     def _take_base(self, U: np.ndarray, t_next: float) -> None:
@@ -368,9 +370,9 @@ class _ImplicitRun:
     def _evaluate(self, U: np.ndarray) -> np.ndarray:
         """G(U) of the model: the probes at Y_b + S (U - U_b), the followers through their feedthrough."""
         Y = self.Y_b + self.S @ (U - self.U_b)
-        if not np.all(np.isfinite(Y)):
+        if not np.isfinite(Y).all():
             raise _Diverged(f"the interface iteration left the finite numbers (U = {U.tolist()})")
-        self.view[self.probes] = Y
+        self.view.put(self.probes, Y)
         for evaluate in self.feedthrough:
             evaluate()
         return self._interface_values()

@@ -283,33 +283,35 @@ class _Bracket:
     def _centre(self, r0: np.ndarray) -> None:
         """The residual at the start is known: done on a root, else walk towards the sign change."""
         self.points.append((self.x0, r0))
-        if r0[self.k] == 0.0:
+        r0_k = float(r0[self.k])
+        if r0_k == 0.0:
             self.kind, self.done, self.residual = SMOOTH, True, r0
         else:
-            self._walk(self.x0, r0, -_sign(r0[self.k] * self.slope))
+            self._walk(self.x0, r0, -_sign(r0_k * self.slope))
 
     def _walk(self, a: float, r_a: np.ndarray, direction: float) -> None:
         """Walk from the point a already met in `direction`, steps growing by `WIDEN`, the first one
         past the expected location by the width."""
         self.phase, self.a, self.r_a, self.direction = "walk", a, r_a, direction
+        self.r_a_k = float(r_a[self.k])
         self.step = max(self.width, direction * (self.expected - self.x0) + self.width)
 
     def _refine(self, a: float, r_a: np.ndarray, b: float, r_b: np.ndarray) -> None:
         self.phase = "refine"
         self.a, self.r_a, self.b, self.r_b = a, r_a, b, r_b
-        self.f_a, self.f_b = r_a[self.k], r_b[self.k]    # the chord's values (Illinois halves the one kept twice)
+        self.r_a_k, self.r_b_k = float(r_a[self.k]), float(r_b[self.k])
+        self.f_a, self.f_b = self.r_a_k, self.r_b_k    # the chord's values (Illinois halves the one kept twice)
         self.kept = 0
         self.widths = [np.inf, np.inf, abs(b - a)]      # the bracket's last three widths
         self._finish_if_narrow()
 
     def _holds_jump(self) -> bool:
         """r_k changes across the bracket by more than `JUMP_SLOPE` times its smooth slope allows."""
-        return abs(self.r_b[self.k] - self.r_a[self.k]) > JUMP_SLOPE * abs(self.slope) * abs(self.b - self.a)
+        return abs(self.r_b_k - self.r_a_k) > JUMP_SLOPE * abs(self.slope) * abs(self.b - self.a)
 
     def _finish_if_narrow(self, force: bool = False) -> None:
         if force or abs(self.b - self.a) <= 2.0 * self.goal:
-            k = self.k
-            theta = self.r_a[k] / (self.r_a[k] - self.r_b[k])
+            theta = self.r_a_k / (self.r_a_k - self.r_b_k)
             self.x = self.a + theta * (self.b - self.a)
             self.residual = self.r_a + theta * (self.r_b - self.r_a)
             self.kind, self.done = (JUMP if self._holds_jump() else SMOOTH), True
@@ -330,30 +332,30 @@ class _Bracket:
     def update(self, c: float, r: np.ndarray) -> None:
         if self.done:
             return
-        k = self.k
+        r_k = float(r[self.k])
         if self.phase == "centre":
             self._centre(r)
         elif self.phase == "walk":
-            if _sign(r[k]) != _sign(self.r_a[k]):
+            if _sign(r_k) != _sign(self.r_a_k):
                 self._refine(self.a, self.r_a, c, r)
             elif self.widenings >= MAX_WIDENINGS:
                 self.done = True
-            elif abs(r[k]) > abs(self.r_a[k]) and not self.reversed:
+            elif abs(r_k) > abs(self.r_a_k) and not self.reversed:
                 self.reversed = True         # moving away from the sign change: the other way
                 self._walk(self.x0, self.points[0][1], -self.direction)
             else:
-                self.a, self.r_a = c, r
+                self.a, self.r_a, self.r_a_k = c, r, r_k
                 self.step *= WIDEN
                 self.widenings += 1
-        elif abs(r[k]) <= abs(self.slope) * self.goal:      # a root within the goal
+        elif abs(r_k) <= abs(self.slope) * self.goal:      # a root within the goal
             self.x, self.kind, self.done, self.residual = c, SMOOTH, True, r
         else:
-            if _sign(r[k]) == _sign(self.r_b[k]):
-                self.b, self.r_b, self.f_b = c, r, r[k]
+            if _sign(r_k) == _sign(self.r_b_k):
+                self.b, self.r_b, self.f_b, self.r_b_k = c, r, r_k, r_k
                 self.f_a = 0.5 * self.f_a if self.kept == -1 else self.f_a
                 self.kept = -1
             else:
-                self.a, self.r_a, self.f_a = c, r, r[k]
+                self.a, self.r_a, self.f_a, self.r_a_k = c, r, r_k, r_k
                 self.f_b = 0.5 * self.f_b if self.kept == 1 else self.f_b
                 self.kept = 1
             self.widths = self.widths[1:] + [abs(self.b - self.a)]
