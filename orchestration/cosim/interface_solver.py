@@ -38,6 +38,7 @@ moves. Each call of `evaluate` is one *evaluation* (counted). Per component k of
 from __future__ import annotations
 
 import math
+from itertools import zip_longest
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -376,23 +377,38 @@ class Predictor:
     #: Coefficients on (U_k, U_{k-1}, ...).
     RULES = ((1.0,), (2.0, -1.0), (3.0, -3.0, 1.0),
              (0.0, 1.0), (0.0, 2.0, 0.0, -1.0), (0.0, 3.0, 0.0, -3.0, 0.0, 1.0))
+    DEPTH = max(map(len, RULES))
+    #: RULES as a matrix, one column per age, rules shorter than DEPTH padded with zeros.
+    COEFFICIENTS = np.array(list(zip_longest(*RULES, fillvalue=0.0))).T
 
     def __init__(self, n: int):
         self.history: List[np.ndarray] = []          # accepted values, the newest first
         self.errors = np.zeros((len(self.RULES), n))
         self.chosen = np.zeros(n, int)
+        self._predicted: Tuple[object, np.ndarray] = (None, np.zeros(0))   # (history, its predictions)
 
-    def _predictions(self, history: Sequence[np.ndarray]) -> np.ndarray:
-        """One row per rule; a rule needing more history than there is predicts like the constant one."""
-        return np.array([sum(c * u for c, u in zip(rule, history)) if len(history) >= len(rule) else history[0]
-                         for rule in self.RULES])
+    def _predictions(self) -> np.ndarray:
+        """One row per rule from the history (computed once per history); a rule needing more
+        history than there is predicts like the constant one.
+
+        Each row is 0 + c_0 U_k + c_1 U_{k-1} + ... summed in that order, every rule over every age
+        (a padding zero adds +-0, which leaves the sum as it is: it is never -0 after the first
+        term, 0 + (-0) being +0)."""
+        if self._predicted[0] is not self.history:
+            rows = np.zeros((len(self.RULES), self.errors.shape[1]))
+            for age, u in enumerate(self.history):
+                rows += self.COEFFICIENTS[:, age:age + 1] * u
+            short = [i for i, rule in enumerate(self.RULES) if len(rule) > len(self.history)]
+            rows[short] = self.history[0]
+            self._predicted = (self.history, rows)
+        return self._predicted[1]
 
     def predict(self, start: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """(U, error): the prediction of the next values (`start` before any is accepted) and each
         component's expected error (`PREDICTION_MARGIN` times the chosen rule's average error)."""
         if not self.history:
             return start.copy(), np.zeros_like(start)
-        predictions = self._predictions(self.history)
+        predictions = self._predictions()
         columns = np.arange(predictions.shape[1])
         return (predictions[self.chosen, columns],
                 PREDICTION_MARGIN * self.errors[self.chosen, columns])
@@ -409,6 +425,6 @@ class Predictor:
 
     def accept(self, U: np.ndarray) -> None:
         if self.history:
-            self.errors = 0.5 * self.errors + 0.5 * np.abs(self._predictions(self.history) - U)
+            self.errors = 0.5 * self.errors + 0.5 * np.abs(self._predictions() - U)
             self.chosen = np.argmin(self.errors, axis=0)
-        self.history = [U.copy()] + self.history[:max(map(len, self.RULES)) - 1]
+        self.history = [U.copy()] + self.history[:self.DEPTH - 1]
