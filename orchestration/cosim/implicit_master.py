@@ -370,7 +370,7 @@ class _ImplicitRun:
     def _evaluate(self, U: np.ndarray) -> np.ndarray:
         """G(U) of the model: the probes at Y_b + S (U - U_b), the followers through their feedthrough."""
         Y = self.Y_b + self.S @ (U - self.U_b)
-        if not np.isfinite(Y).all():
+        if not all(map(math.isfinite, Y.tolist())):
             raise _Diverged(f"the interface iteration left the finite numbers (U = {U.tolist()})")
         self.view.put(self.probes, Y)
         for evaluate in self.feedthrough:

@@ -82,7 +82,8 @@ class InterfaceSolver:
         self.switching = np.zeros(n, bool)
         self.evaluations = self.jacobians = 0
         self._evaluate: Evaluate = lambda U: U
-        self._inverse: Tuple[object, np.ndarray] = (None, np.zeros((0, 0)))
+        self._inverses: Dict[bytes, np.ndarray] = {}   # of J per smooth set, for the current dG/dU
+        self._inverses_of = -1                          # the refresh (count of `jacobians`) they belong to
 
     def tolerance(self, U: np.ndarray) -> np.ndarray:
         return self.atol + self.rtol * np.abs(U)
@@ -100,7 +101,7 @@ class InterfaceSolver:
         self.coupling = state["coupling"].copy()
         self.switching = state["switching"] != 0.0
         self.evaluations, self.jacobians = (int(x) for x in state["counts"])
-        self._inverse = (None, np.zeros((0, 0)))      # recomputed from the restored dG/dU
+        self._inverses, self._inverses_of = {}, -1     # recomputed from the restored dG/dU
 
     def forget_jacobian(self) -> None:
         """dG/dU is refreshed at the next solve (the master's model changed)."""
@@ -168,7 +169,7 @@ class InterfaceSolver:
 
     def _slope(self, k: int) -> float:
         """dr_k/dU_k on the smooth parts, 1 - dG_kk/dU_k (1 when it vanishes)."""
-        slope = 1.0 - self._jacobian()[k, k]
+        slope = 1.0 - float(self._jacobian()[k, k])
         return slope if slope != 0.0 else 1.0
 
     # -- Newton on the smooth components -------------------------------------------------------------
@@ -198,13 +199,16 @@ class InterfaceSolver:
         return U, r, []
 
     def _newton_step(self, r: np.ndarray, smooth: np.ndarray) -> np.ndarray:
-        """-J^-1 r on the smooth components, J = I - dG/dU there (its inverse kept while dG/dU and the
-        smooth components stay the same)."""
-        key = (self.jacobians, smooth.tobytes())
-        if self._inverse[0] != key:
+        """-J^-1 r on the smooth components, J = I - dG/dU there (its inverse kept for each set of
+        smooth components met while dG/dU stays the same: the set changes as components switch)."""
+        if self._inverses_of != self.jacobians:
+            self._inverses, self._inverses_of = {}, self.jacobians
+        key = smooth.tobytes()
+        inverse = self._inverses.get(key)
+        if inverse is None:
             J = np.eye(smooth.size) - self._jacobian()[np.ix_(smooth, smooth)]
-            self._inverse = (key, np.linalg.pinv(J))
-        return -(self._inverse[1] @ r[smooth])
+            inverse = self._inverses[key] = np.linalg.pinv(J)
+        return -(inverse @ r[smooth])
 
     # -- search of the switching components ------------------------------------------------------------
     def _search(self, U: np.ndarray, r: Optional[np.ndarray], components: np.ndarray, widths: np.ndarray,
@@ -215,8 +219,10 @@ class InterfaceSolver:
         `last[k]` for the others' changes since (`coupling`). Returns U with the locations and the
         residual there if known. A component whose search finds no sign change,
         or a root rather than a jump, becomes smooth."""
-        dependence = [np.sum(np.abs(self.coupling[k]) * goal) / goal[k] for k in components]
-        for k in components[np.argsort(dependence, kind="stable")]:
+        if components.size > 1:
+            dependence = (np.abs(self.coupling[components]) * goal).sum(axis=1) / goal[components]
+            components = components[np.argsort(dependence, kind="stable")]
+        for k in components:
             expected = float(U[k])
             if k in last:
                 expected = float(last[k][k] + self.coupling[k] @ (last[k] - U))
