@@ -253,7 +253,7 @@ class InterfaceSolver:
         moved = located - previous
         moved[k] = 0.0
         norm2 = float(moved @ moved)
-        if norm2 == 0.0 or float(np.max(np.abs(moved) / goal)) < COUPLING_EVIDENCE:
+        if norm2 == 0.0 or max(map(abs, (moved / goal).tolist())) < COUPLING_EVIDENCE:
             return
         mismatch = float(located[k] - previous[k] + self.coupling[k] @ moved)
         self.coupling[k] -= mismatch * moved / norm2
