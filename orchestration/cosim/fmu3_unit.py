@@ -158,9 +158,12 @@ class Fmu3Unit(FmuUnit):
 
         return fmu.component, set_real, get_real, step
 
-    def feedthrough_functions(self):
-        """The set and get functions of `io_functions` (`FmuUnit.feedthrough_functions`)."""
-        return self.io_functions()[1:3]
+    def bound_real_io(self, set_vr, set_values, get_vr, get_values) -> Tuple[Callable[[], None], Callable[[], None]]:
+        """`FmuUnit.bound_real_io` with the set and get functions of `io_functions`."""
+        component, set_real, get_real, _ = self.io_functions()
+        n_set, n_get = len(set_vr), len(get_vr)
+        return (lambda: set_real(component, set_vr, n_set, set_values),
+                lambda: get_real(component, get_vr, n_get, get_values))
 
     def close(self) -> List[str]:
         """Terminate and free the instance, remove the extracted files; returns problems met (no call

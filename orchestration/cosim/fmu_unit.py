@@ -9,10 +9,11 @@ go through this class: it takes the instance's fmpy functions and ctypes buffers
 """
 from __future__ import annotations
 
+import ctypes
 import shutil
 from collections import deque
 from pathlib import Path
-from typing import Any, Deque, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Deque, List, Optional, Sequence, Tuple
 
 import fmpy
 from fmpy.fmi1 import FMICallException
@@ -158,20 +159,24 @@ class FmuUnit:
         fmu = self.slave
         return fmu.component, fmu.fmi2SetReal, fmu.fmi2GetReal, fmu.fmi2DoStep
 
-    def feedthrough_functions(self):
-        """fmi2SetReal and fmi2GetReal with the signatures of `io_functions`' and fmpy's status check
-        (FMICallException above fmi2Warning), calling the C functions directly: the same calls
-        without fmpy's per-call dispatch and logging hook (which this project does not set), for
-        the implicit master's tens of feedthrough evaluations per step."""
-        c_set_real, c_get_real = self.slave._functions["fmi2SetReal"], self.slave._functions["fmi2GetReal"]
+    def bound_real_io(self, set_vr, set_values, get_vr, get_values) -> Tuple[Callable[[], None], Callable[[], None]]:
+        """Two functions without arguments: fmi2SetReal of the ctypes arrays `set_vr` and
+        `set_values`, fmi2GetReal of `get_vr` into `get_values`, raising FMICallException above
+        fmi2Warning as fmpy does. They call the C functions with their arguments converted once,
+        without fmpy's dispatch, logging hook (which this project does not set) and per-call
+        conversion: the implicit master's tens of feedthrough evaluations per step."""
+        dll, component = self.slave.dll, ctypes.c_void_p(self.slave.component)
+        c_set_real, c_get_real = dll["fmi2SetReal"], dll["fmi2GetReal"]    # own copies, without argtypes
+        set_args = (component, set_vr, ctypes.c_size_t(len(set_vr)), set_values)
+        get_args = (component, get_vr, ctypes.c_size_t(len(get_vr)), get_values)
 
-        def set_real(component, vr, n, values) -> None:
-            status = c_set_real(component, vr, n, values)
+        def set_real() -> None:
+            status = c_set_real(*set_args)
             if status > fmi2Warning:
                 raise FMICallException("fmi2SetReal", status)
 
-        def get_real(component, vr, n, values) -> None:
-            status = c_get_real(component, vr, n, values)
+        def get_real() -> None:
+            status = c_get_real(*get_args)
             if status > fmi2Warning:
                 raise FMICallException("fmi2GetReal", status)
 

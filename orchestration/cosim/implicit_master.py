@@ -136,27 +136,27 @@ def _nominal(port: Port, position: int) -> float:
 class _Feedthrough:
     """A follower evaluated through its direct feedthrough in the model: sets the inputs whose sources
     depend on U (`sources`, row positions) and gets the outputs the model needs (`targets`), with the
-    unit's `feedthrough_functions` (called many times per step)."""
+    unit's `bound_real_io` (called many times per step)."""
 
     def __init__(self, port: Port, sources: Sequence[int], targets: Sequence[int], view: np.ndarray):
         self.port, self.view = port, view
-        self.set_real, self.get_real = port.unit.feedthrough_functions()
         inputs = [(port.in_vr[i], j) for i, j in port.feeds if j in set(sources)]
         self.sources = np.array([j for _, j in inputs], int)
         self.targets = np.array([j for j in targets if port.offset <= j < port.offset + port.n_out], int)
         self.n_in, self.n_out = len(self.sources), len(self.targets)
-        self.in_vr = (ctypes.c_uint * self.n_in)(*[vr for vr, _ in inputs])
-        self.in_buf = (ctypes.c_double * self.n_in)()
-        self.in_view = np.ctypeslib.as_array(self.in_buf) if self.n_in else np.zeros(0)
-        self.out_vr = (ctypes.c_uint * self.n_out)(*[port.out_vr[j - port.offset] for j in self.targets])
-        self.out_buf = (ctypes.c_double * self.n_out)()
-        self.out_view = np.ctypeslib.as_array(self.out_buf) if self.n_out else np.zeros(0)
+        in_vr = (ctypes.c_uint * self.n_in)(*[vr for vr, _ in inputs])
+        in_buf = (ctypes.c_double * self.n_in)()
+        self.in_view = np.ctypeslib.as_array(in_buf) if self.n_in else np.zeros(0)
+        out_vr = (ctypes.c_uint * self.n_out)(*[port.out_vr[j - port.offset] for j in self.targets])
+        out_buf = (ctypes.c_double * self.n_out)()
+        self.out_view = np.ctypeslib.as_array(out_buf) if self.n_out else np.zeros(0)
+        self.set_real, self.get_real = port.unit.bound_real_io(in_vr, in_buf, out_vr, out_buf)
 
     def set_inputs(self) -> None:
         if self.n_in:
             self.view.take(self.sources, out=self.in_view)
             try:
-                self.set_real(self.port.component, self.in_vr, self.n_in, self.in_buf)
+                self.set_real()
             except FMICallException as e:
                 raise StepFault(self.port, e) from None
 
@@ -164,7 +164,7 @@ class _Feedthrough:
         self.set_inputs()
         if self.n_out:
             try:
-                self.get_real(self.port.component, self.out_vr, self.n_out, self.out_buf)
+                self.get_real()
             except FMICallException as e:
                 raise StepFault(self.port, e) from None
             self.view.put(self.targets, self.out_view)
