@@ -343,7 +343,7 @@ class _ImplicitRun:
 
     def _take_base(self, U: np.ndarray, t_next: float) -> None:
         """The sweep just made, with U held, is the base of the model."""
-        if not math.isfinite(sum(self.row)):
+        if not math.isfinite(sum(self.view.tolist())):
             raise _Diverged(non_finite_message(self.row, self.columns, t_next))
         self.U_b = U.copy()
         self.Y_b = self.view[self.probes].copy()

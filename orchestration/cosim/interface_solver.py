@@ -404,8 +404,8 @@ class Predictor:
             rows = np.zeros((len(self.RULES), self.errors.shape[1]))
             for age, u in enumerate(self.history):
                 rows += self.COEFFICIENTS[:, age:age + 1] * u
-            short = [i for i, rule in enumerate(self.RULES) if len(rule) > len(self.history)]
-            rows[short] = self.history[0]
+            if len(self.history) < self.DEPTH:
+                rows[[len(rule) > len(self.history) for rule in self.RULES]] = self.history[0]
             self._predicted = (self.history, rows)
         return self._predicted[1]
 
