@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 from itertools import zip_longest
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
