@@ -121,14 +121,14 @@ class InterfaceSolver:
         U, r = U_b.copy(), U_b - G_b
         if self.dG is None:
             self._refresh_jacobian(U, r, self.tolerance(U_b))
-        last: Dict[int, np.ndarray] = {int(k): U_b for k in np.flatnonzero(self.switching)}
+        last: Dict[int, np.ndarray] = {int(k): U_b for k in self.switching.nonzero()[0]}
         for _ in range(MAX_PASSES):
             start = U.copy()
-            switching = np.flatnonzero(self.switching)
+            switching = self.switching.nonzero()[0]
             if switching.size:
                 U, r = self._search(U, r, switching, widths, goal, last)
                 widths[switching] = goal[switching]
-            smooth = np.flatnonzero(~self.switching)
+            smooth = (~self.switching).nonzero()[0]
             if smooth.size:
                 if r is None:
                     r = self._residual(U)
@@ -136,7 +136,7 @@ class InterfaceSolver:
                 for k, width in jumps:
                     self.switching[k] = True
                     widths[k] = width
-            if np.all(np.abs(U - start) <= goal):
+            if (np.abs(U - start) <= goal).all():
                 break
         return U
 
@@ -181,13 +181,13 @@ class InterfaceSolver:
         previous = None
         for _ in range(MAX_NEWTON):
             step = self._newton_step(r, smooth)
-            size = np.max(np.abs(step) / tol[smooth])
+            size = (np.abs(step) / tol[smooth]).max()
             if size <= 1.0:
                 break
             if previous is not None and size > SLOW_CONTRACTION * previous:
                 self._refresh_jacobian(U, r, tol)
                 step = self._newton_step(r, smooth)
-                size = np.max(np.abs(step) / tol[smooth])
+                size = (np.abs(step) / tol[smooth]).max()
             trial = U.copy()
             trial[smooth] += step
             r_trial = self._residual(trial)
