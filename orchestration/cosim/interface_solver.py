@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 from itertools import zip_longest
-from typing import Callable, Dict, List, Optional, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -370,6 +370,11 @@ class _Bracket:
             self._finish_if_narrow(force=self.refinements >= MAX_REFINEMENTS)
 
 
+def _rules_reaching(rules: Sequence[Sequence[float]]) -> List[np.ndarray]:
+    """Per age (0 the newest value), the indices of the rules with a coefficient on it."""
+    return [np.array([i for i, rule in enumerate(rules) if len(rule) > age]) for age in range(max(map(len, rules)))]
+
+
 class Predictor:
     """Each step's first interface values, extrapolated from the accepted ones.
 
@@ -384,26 +389,26 @@ class Predictor:
     RULES = ((1.0,), (2.0, -1.0), (3.0, -3.0, 1.0),
              (0.0, 1.0), (0.0, 2.0, 0.0, -1.0), (0.0, 3.0, 0.0, -3.0, 0.0, 1.0))
     DEPTH = max(map(len, RULES))
-    #: RULES as a matrix, one column per age, rules shorter than DEPTH padded with zeros.
+    #: RULES as a matrix, one column per age (zeros past a rule's end), and per age the rules reaching it.
     COEFFICIENTS = np.array(list(zip_longest(*RULES, fillvalue=0.0))).T
+    REACHING = _rules_reaching(RULES)
 
     def __init__(self, n: int):
         self.history: List[np.ndarray] = []          # accepted values, the newest first
         self.errors = np.zeros((len(self.RULES), n))
         self.chosen = np.zeros(n, int)
+        self.columns = np.arange(n)
         self._predicted: Tuple[object, np.ndarray] = (None, np.zeros(0))   # (history, its predictions)
 
     def _predictions(self) -> np.ndarray:
-        """One row per rule from the history (computed once per history); a rule needing more
-        history than there is predicts like the constant one.
-
-        Each row is 0 + c_0 U_k + c_1 U_{k-1} + ... summed in that order, every rule over every age
-        (a padding zero adds +-0, which leaves the sum as it is: it is never -0 after the first
-        term, 0 + (-0) being +0)."""
+        """One row per rule, 0 + c_0 U_k + c_1 U_{k-1} + ... summed in that order (age by age over the
+        rules reaching that age); a rule needing more history than there is predicts like the
+        constant one. Computed once per history (`predict` and `accept` of a step share it)."""
         if self._predicted[0] is not self.history:
             rows = np.zeros((len(self.RULES), self.errors.shape[1]))
             for age, u in enumerate(self.history):
-                rows += self.COEFFICIENTS[:, age:age + 1] * u
+                reaching = self.REACHING[age]
+                rows[reaching] += self.COEFFICIENTS[reaching, age:age + 1] * u
             if len(self.history) < self.DEPTH:
                 rows[[len(rule) > len(self.history) for rule in self.RULES]] = self.history[0]
             self._predicted = (self.history, rows)
@@ -415,9 +420,8 @@ class Predictor:
         if not self.history:
             return start.copy(), np.zeros_like(start)
         predictions = self._predictions()
-        columns = np.arange(predictions.shape[1])
-        return (predictions[self.chosen, columns],
-                PREDICTION_MARGIN * self.errors[self.chosen, columns])
+        return (predictions[self.chosen, self.columns],
+                PREDICTION_MARGIN * self.errors[self.chosen, self.columns])
 
     def state(self) -> Dict[str, np.ndarray]:
         """The accepted values kept (newest first, one row each), the rules' errors and choices."""
@@ -432,5 +436,5 @@ class Predictor:
     def accept(self, U: np.ndarray) -> None:
         if self.history:
             self.errors = 0.5 * self.errors + 0.5 * np.abs(self._predictions() - U)
-            self.chosen = np.argmin(self.errors, axis=0)
+            self.chosen = self.errors.argmin(axis=0)
         self.history = [U.copy()] + self.history[:self.DEPTH - 1]
