@@ -135,7 +135,8 @@ def _nominal(port: Port, position: int) -> float:
 
 class _Feedthrough:
     """A follower evaluated through its direct feedthrough in the model: sets the inputs whose sources
-    depend on U (`sources`, row positions) and gets the outputs the model needs (`targets`)."""
+    depend on U (`sources`, row positions) and gets the outputs the model needs (`targets`), with the
+    unit's `bound_real_io` (called many times per step)."""
 
     def __init__(self, port: Port, sources: Sequence[int], targets: Sequence[int], view: np.ndarray):
         self.port, self.view = port, view
@@ -143,18 +144,19 @@ class _Feedthrough:
         self.sources = np.array([j for _, j in inputs], int)
         self.targets = np.array([j for j in targets if port.offset <= j < port.offset + port.n_out], int)
         self.n_in, self.n_out = len(self.sources), len(self.targets)
-        self.in_vr = (ctypes.c_uint * self.n_in)(*[vr for vr, _ in inputs])
-        self.in_buf = (ctypes.c_double * self.n_in)()
-        self.in_view = np.ctypeslib.as_array(self.in_buf) if self.n_in else np.zeros(0)
-        self.out_vr = (ctypes.c_uint * self.n_out)(*[port.out_vr[j - port.offset] for j in self.targets])
-        self.out_buf = (ctypes.c_double * self.n_out)()
-        self.out_view = np.ctypeslib.as_array(self.out_buf) if self.n_out else np.zeros(0)
+        in_vr = (ctypes.c_uint * self.n_in)(*[vr for vr, _ in inputs])
+        in_buf = (ctypes.c_double * self.n_in)()
+        self.in_view = np.ctypeslib.as_array(in_buf) if self.n_in else np.zeros(0)
+        out_vr = (ctypes.c_uint * self.n_out)(*[port.out_vr[j - port.offset] for j in self.targets])
+        out_buf = (ctypes.c_double * self.n_out)()
+        self.out_view = np.ctypeslib.as_array(out_buf) if self.n_out else np.zeros(0)
+        self.set_real, self.get_real = port.unit.bound_real_io(in_vr, in_buf, out_vr, out_buf)
 
     def set_inputs(self) -> None:
         if self.n_in:
-            self.in_view[:] = self.view[self.sources]
+            self.view.take(self.sources, out=self.in_view)
             try:
-                self.port.set_real(self.port.component, self.in_vr, self.n_in, self.in_buf)
+                self.set_real()
             except FMICallException as e:
                 raise StepFault(self.port, e) from None
 
@@ -162,10 +164,10 @@ class _Feedthrough:
         self.set_inputs()
         if self.n_out:
             try:
-                self.port.get_real(self.port.component, self.out_vr, self.n_out, self.out_buf)
+                self.get_real()
             except FMICallException as e:
                 raise StepFault(self.port, e) from None
-            self.view[self.targets] = self.out_view
+            self.view.put(self.targets, self.out_view)
 
 
 class _ImplicitRun:
@@ -336,12 +338,12 @@ class _ImplicitRun:
     def _interface_values(self) -> np.ndarray:
         """The interface outputs in the row, corrected by the drift while the trailing followers
         have not stepped."""
-        values = self.view[self.interface].copy()
+        values = self.view.take(self.interface)
         return values if self.trailed else values + self.drift
 
     def _take_base(self, U: np.ndarray, t_next: float) -> None:
         """The sweep just made, with U held, is the base of the model."""
-        if not math.isfinite(sum(self.row)):
+        if not math.isfinite(sum(self.view.tolist())):
             raise _Diverged(non_finite_message(self.row, self.columns, t_next))
         self.U_b = U.copy()
         self.Y_b = self.view[self.probes].copy()
@@ -368,9 +370,9 @@ class _ImplicitRun:
     def _evaluate(self, U: np.ndarray) -> np.ndarray:
         """G(U) of the model: the probes at Y_b + S (U - U_b), the followers through their feedthrough."""
         Y = self.Y_b + self.S @ (U - self.U_b)
-        if not np.all(np.isfinite(Y)):
+        if not all(map(math.isfinite, Y.tolist())):
             raise _Diverged(f"the interface iteration left the finite numbers (U = {U.tolist()})")
-        self.view[self.probes] = Y
+        self.view.put(self.probes, Y)
         for evaluate in self.feedthrough:
             evaluate()
         return self._interface_values()

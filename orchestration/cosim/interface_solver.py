@@ -38,6 +38,7 @@ moves. Each call of `evaluate` is one *evaluation* (counted). Per component k of
 from __future__ import annotations
 
 import math
+from itertools import zip_longest
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -81,7 +82,8 @@ class InterfaceSolver:
         self.switching = np.zeros(n, bool)
         self.evaluations = self.jacobians = 0
         self._evaluate: Evaluate = lambda U: U
-        self._inverse: Tuple[object, np.ndarray] = (None, np.zeros((0, 0)))
+        self._inverses: Dict[bytes, np.ndarray] = {}   # of J per smooth set, for the current dG/dU
+        self._inverses_of = -1                          # the refresh (count of `jacobians`) they belong to
 
     def tolerance(self, U: np.ndarray) -> np.ndarray:
         return self.atol + self.rtol * np.abs(U)
@@ -99,7 +101,7 @@ class InterfaceSolver:
         self.coupling = state["coupling"].copy()
         self.switching = state["switching"] != 0.0
         self.evaluations, self.jacobians = (int(x) for x in state["counts"])
-        self._inverse = (None, np.zeros((0, 0)))      # recomputed from the restored dG/dU
+        self._inverses, self._inverses_of = {}, -1     # recomputed from the restored dG/dU
 
     def forget_jacobian(self) -> None:
         """dG/dU is refreshed at the next solve (the master's model changed)."""
@@ -119,14 +121,14 @@ class InterfaceSolver:
         U, r = U_b.copy(), U_b - G_b
         if self.dG is None:
             self._refresh_jacobian(U, r, self.tolerance(U_b))
-        last: Dict[int, np.ndarray] = {int(k): U_b for k in np.flatnonzero(self.switching)}
+        last: Dict[int, np.ndarray] = {int(k): U_b for k in self.switching.nonzero()[0]}
         for _ in range(MAX_PASSES):
             start = U.copy()
-            switching = np.flatnonzero(self.switching)
+            switching = self.switching.nonzero()[0]
             if switching.size:
                 U, r = self._search(U, r, switching, widths, goal, last)
                 widths[switching] = goal[switching]
-            smooth = np.flatnonzero(~self.switching)
+            smooth = (~self.switching).nonzero()[0]
             if smooth.size:
                 if r is None:
                     r = self._residual(U)
@@ -134,7 +136,7 @@ class InterfaceSolver:
                 for k, width in jumps:
                     self.switching[k] = True
                     widths[k] = width
-            if np.all(np.abs(U - start) <= goal):
+            if (np.abs(U - start) <= goal).all():
                 break
         return U
 
@@ -167,7 +169,7 @@ class InterfaceSolver:
 
     def _slope(self, k: int) -> float:
         """dr_k/dU_k on the smooth parts, 1 - dG_kk/dU_k (1 when it vanishes)."""
-        slope = 1.0 - self._jacobian()[k, k]
+        slope = 1.0 - float(self._jacobian()[k, k])
         return slope if slope != 0.0 else 1.0
 
     # -- Newton on the smooth components -------------------------------------------------------------
@@ -179,13 +181,13 @@ class InterfaceSolver:
         previous = None
         for _ in range(MAX_NEWTON):
             step = self._newton_step(r, smooth)
-            size = np.max(np.abs(step) / tol[smooth])
+            size = (np.abs(step) / tol[smooth]).max()
             if size <= 1.0:
                 break
             if previous is not None and size > SLOW_CONTRACTION * previous:
                 self._refresh_jacobian(U, r, tol)
                 step = self._newton_step(r, smooth)
-                size = np.max(np.abs(step) / tol[smooth])
+                size = (np.abs(step) / tol[smooth]).max()
             trial = U.copy()
             trial[smooth] += step
             r_trial = self._residual(trial)
@@ -197,13 +199,16 @@ class InterfaceSolver:
         return U, r, []
 
     def _newton_step(self, r: np.ndarray, smooth: np.ndarray) -> np.ndarray:
-        """-J^-1 r on the smooth components, J = I - dG/dU there (its inverse kept while dG/dU and the
-        smooth components stay the same)."""
-        key = (self.jacobians, smooth.tobytes())
-        if self._inverse[0] != key:
+        """-J^-1 r on the smooth components, J = I - dG/dU there (its inverse kept for each set of
+        smooth components met while dG/dU stays the same: the set changes as components switch)."""
+        if self._inverses_of != self.jacobians:
+            self._inverses, self._inverses_of = {}, self.jacobians
+        key = smooth.tobytes()
+        inverse = self._inverses.get(key)
+        if inverse is None:
             J = np.eye(smooth.size) - self._jacobian()[np.ix_(smooth, smooth)]
-            self._inverse = (key, np.linalg.pinv(J))
-        return -(self._inverse[1] @ r[smooth])
+            inverse = self._inverses[key] = np.linalg.pinv(J)
+        return -(inverse @ r[smooth])
 
     # -- search of the switching components ------------------------------------------------------------
     def _search(self, U: np.ndarray, r: Optional[np.ndarray], components: np.ndarray, widths: np.ndarray,
@@ -214,8 +219,10 @@ class InterfaceSolver:
         `last[k]` for the others' changes since (`coupling`). Returns U with the locations and the
         residual there if known. A component whose search finds no sign change,
         or a root rather than a jump, becomes smooth."""
-        dependence = [np.sum(np.abs(self.coupling[k]) * goal) / goal[k] for k in components]
-        for k in components[np.argsort(dependence, kind="stable")]:
+        if components.size > 1:
+            dependence = (np.abs(self.coupling[components]) * goal).sum(axis=1) / goal[components]
+            components = components[np.argsort(dependence, kind="stable")]
+        for k in components:
             expected = float(U[k])
             if k in last:
                 expected = float(last[k][k] + self.coupling[k] @ (last[k] - U))
@@ -246,7 +253,7 @@ class InterfaceSolver:
         moved = located - previous
         moved[k] = 0.0
         norm2 = float(moved @ moved)
-        if norm2 == 0.0 or float(np.max(np.abs(moved) / goal)) < COUPLING_EVIDENCE:
+        if norm2 == 0.0 or max(map(abs, (moved / goal).tolist())) < COUPLING_EVIDENCE:
             return
         mismatch = float(located[k] - previous[k] + self.coupling[k] @ moved)
         self.coupling[k] -= mismatch * moved / norm2
@@ -283,33 +290,35 @@ class _Bracket:
     def _centre(self, r0: np.ndarray) -> None:
         """The residual at the start is known: done on a root, else walk towards the sign change."""
         self.points.append((self.x0, r0))
-        if r0[self.k] == 0.0:
+        r0_k = float(r0[self.k])
+        if r0_k == 0.0:
             self.kind, self.done, self.residual = SMOOTH, True, r0
         else:
-            self._walk(self.x0, r0, -_sign(r0[self.k] * self.slope))
+            self._walk(self.x0, r0, -_sign(r0_k * self.slope))
 
     def _walk(self, a: float, r_a: np.ndarray, direction: float) -> None:
         """Walk from the point a already met in `direction`, steps growing by `WIDEN`, the first one
         past the expected location by the width."""
         self.phase, self.a, self.r_a, self.direction = "walk", a, r_a, direction
+        self.r_a_k = float(r_a[self.k])
         self.step = max(self.width, direction * (self.expected - self.x0) + self.width)
 
     def _refine(self, a: float, r_a: np.ndarray, b: float, r_b: np.ndarray) -> None:
         self.phase = "refine"
         self.a, self.r_a, self.b, self.r_b = a, r_a, b, r_b
-        self.f_a, self.f_b = r_a[self.k], r_b[self.k]    # the chord's values (Illinois halves the one kept twice)
+        self.r_a_k, self.r_b_k = float(r_a[self.k]), float(r_b[self.k])
+        self.f_a, self.f_b = self.r_a_k, self.r_b_k    # the chord's values (Illinois halves the one kept twice)
         self.kept = 0
         self.widths = [np.inf, np.inf, abs(b - a)]      # the bracket's last three widths
         self._finish_if_narrow()
 
     def _holds_jump(self) -> bool:
         """r_k changes across the bracket by more than `JUMP_SLOPE` times its smooth slope allows."""
-        return abs(self.r_b[self.k] - self.r_a[self.k]) > JUMP_SLOPE * abs(self.slope) * abs(self.b - self.a)
+        return abs(self.r_b_k - self.r_a_k) > JUMP_SLOPE * abs(self.slope) * abs(self.b - self.a)
 
     def _finish_if_narrow(self, force: bool = False) -> None:
         if force or abs(self.b - self.a) <= 2.0 * self.goal:
-            k = self.k
-            theta = self.r_a[k] / (self.r_a[k] - self.r_b[k])
+            theta = self.r_a_k / (self.r_a_k - self.r_b_k)
             self.x = self.a + theta * (self.b - self.a)
             self.residual = self.r_a + theta * (self.r_b - self.r_a)
             self.kind, self.done = (JUMP if self._holds_jump() else SMOOTH), True
@@ -330,35 +339,40 @@ class _Bracket:
     def update(self, c: float, r: np.ndarray) -> None:
         if self.done:
             return
-        k = self.k
+        r_k = float(r[self.k])
         if self.phase == "centre":
             self._centre(r)
         elif self.phase == "walk":
-            if _sign(r[k]) != _sign(self.r_a[k]):
+            if _sign(r_k) != _sign(self.r_a_k):
                 self._refine(self.a, self.r_a, c, r)
             elif self.widenings >= MAX_WIDENINGS:
                 self.done = True
-            elif abs(r[k]) > abs(self.r_a[k]) and not self.reversed:
+            elif abs(r_k) > abs(self.r_a_k) and not self.reversed:
                 self.reversed = True         # moving away from the sign change: the other way
                 self._walk(self.x0, self.points[0][1], -self.direction)
             else:
-                self.a, self.r_a = c, r
+                self.a, self.r_a, self.r_a_k = c, r, r_k
                 self.step *= WIDEN
                 self.widenings += 1
-        elif abs(r[k]) <= abs(self.slope) * self.goal:      # a root within the goal
+        elif abs(r_k) <= abs(self.slope) * self.goal:      # a root within the goal
             self.x, self.kind, self.done, self.residual = c, SMOOTH, True, r
         else:
-            if _sign(r[k]) == _sign(self.r_b[k]):
-                self.b, self.r_b, self.f_b = c, r, r[k]
+            if _sign(r_k) == _sign(self.r_b_k):
+                self.b, self.r_b, self.f_b, self.r_b_k = c, r, r_k, r_k
                 self.f_a = 0.5 * self.f_a if self.kept == -1 else self.f_a
                 self.kept = -1
             else:
-                self.a, self.r_a, self.f_a = c, r, r[k]
+                self.a, self.r_a, self.f_a, self.r_a_k = c, r, r_k, r_k
                 self.f_b = 0.5 * self.f_b if self.kept == 1 else self.f_b
                 self.kept = 1
             self.widths = self.widths[1:] + [abs(self.b - self.a)]
             self.refinements += 1
             self._finish_if_narrow(force=self.refinements >= MAX_REFINEMENTS)
+
+
+def _rules_reaching(rules: Sequence[Sequence[float]]) -> List[np.ndarray]:
+    """Per age (0 the newest value), the indices of the rules with a coefficient on it."""
+    return [np.array([i for i, rule in enumerate(rules) if len(rule) > age]) for age in range(max(map(len, rules)))]
 
 
 class Predictor:
@@ -374,26 +388,40 @@ class Predictor:
     #: Coefficients on (U_k, U_{k-1}, ...).
     RULES = ((1.0,), (2.0, -1.0), (3.0, -3.0, 1.0),
              (0.0, 1.0), (0.0, 2.0, 0.0, -1.0), (0.0, 3.0, 0.0, -3.0, 0.0, 1.0))
+    DEPTH = max(map(len, RULES))
+    #: RULES as a matrix, one column per age (zeros past a rule's end), and per age the rules reaching it.
+    COEFFICIENTS = np.array(list(zip_longest(*RULES, fillvalue=0.0))).T
+    REACHING = _rules_reaching(RULES)
 
     def __init__(self, n: int):
         self.history: List[np.ndarray] = []          # accepted values, the newest first
         self.errors = np.zeros((len(self.RULES), n))
         self.chosen = np.zeros(n, int)
+        self.columns = np.arange(n)
+        self._predicted: Tuple[object, np.ndarray] = (None, np.zeros(0))   # (history, its predictions)
 
-    def _predictions(self, history: Sequence[np.ndarray]) -> np.ndarray:
-        """One row per rule; a rule needing more history than there is predicts like the constant one."""
-        return np.array([sum(c * u for c, u in zip(rule, history)) if len(history) >= len(rule) else history[0]
-                         for rule in self.RULES])
+    def _predictions(self) -> np.ndarray:
+        """One row per rule, 0 + c_0 U_k + c_1 U_{k-1} + ... summed in that order (age by age over the
+        rules reaching that age); a rule needing more history than there is predicts like the
+        constant one. Computed once per history (`predict` and `accept` of a step share it)."""
+        if self._predicted[0] is not self.history:
+            rows = np.zeros((len(self.RULES), self.errors.shape[1]))
+            for age, u in enumerate(self.history):
+                reaching = self.REACHING[age]
+                rows[reaching] += self.COEFFICIENTS[reaching, age:age + 1] * u
+            if len(self.history) < self.DEPTH:
+                rows[[len(rule) > len(self.history) for rule in self.RULES]] = self.history[0]
+            self._predicted = (self.history, rows)
+        return self._predicted[1]
 
     def predict(self, start: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """(U, error): the prediction of the next values (`start` before any is accepted) and each
         component's expected error (`PREDICTION_MARGIN` times the chosen rule's average error)."""
         if not self.history:
             return start.copy(), np.zeros_like(start)
-        predictions = self._predictions(self.history)
-        columns = np.arange(predictions.shape[1])
-        return (predictions[self.chosen, columns],
-                PREDICTION_MARGIN * self.errors[self.chosen, columns])
+        predictions = self._predictions()
+        return (predictions[self.chosen, self.columns],
+                PREDICTION_MARGIN * self.errors[self.chosen, self.columns])
 
     def state(self) -> Dict[str, np.ndarray]:
         """The accepted values kept (newest first, one row each), the rules' errors and choices."""
@@ -407,6 +435,6 @@ class Predictor:
 
     def accept(self, U: np.ndarray) -> None:
         if self.history:
-            self.errors = 0.5 * self.errors + 0.5 * np.abs(self._predictions(self.history) - U)
-            self.chosen = np.argmin(self.errors, axis=0)
-        self.history = [U.copy()] + self.history[:max(map(len, self.RULES)) - 1]
+            self.errors = 0.5 * self.errors + 0.5 * np.abs(self._predictions() - U)
+            self.chosen = self.errors.argmin(axis=0)
+        self.history = [U.copy()] + self.history[:self.DEPTH - 1]
