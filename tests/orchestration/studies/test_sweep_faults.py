@@ -279,8 +279,11 @@ def test_a_client_stopped_mid_sweep_leaves_whole_rows_and_resume_finishes_the_sw
     killed while writing its third; then --resume on the cluster of `client`."""
     out_dir = tmp_path / "sweep"
     argv = sweep_argv(write_spec(tmp_path), out_dir, stand_ins)
+    # Ctrl-C acting as on a terminal also where pytest runs with SIGINT ignored (a background job of a
+    # non-interactive shell), which its children would inherit
     process = subprocess.Popen([sys.executable, "-c", STOPPED_CLIENT, "2", how, *argv, "--workers", "2"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         _, stderr = process.communicate(timeout=TIMEOUT_S)
     finally:
