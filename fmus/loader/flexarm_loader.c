@@ -53,6 +53,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "flexarm_log_filter.h"
 #include "flexarm_python.h"
 #include "flexarm_shared.h"
 #include "fmi2_api.h"
@@ -162,28 +163,9 @@ typedef struct {
     unsigned long long served[3];    /* calls the fast path answered: fmi2GetReal, fmi2SetReal, fmi2DoStep */
     fmi2CallbackFunctions host;      /* the host's callbacks, copied */
     fmi2CallbackFunctions callbacks; /* handed to the inner binary, which keeps the pointer */
-    int host_logging;
-    size_t n_categories;
-    char **categories;
+    flexarm_log_filter log_filter;      /* the host's logging choice */
     int error_logged; /* the slave logged an fmi2Error during the current call */
 } Instance;
-
-static void free_categories(Instance *inst) {
-    for (size_t i = 0; i < inst->n_categories; i++) free(inst->categories[i]);
-    free(inst->categories);
-    inst->categories = NULL;
-    inst->n_categories = 0;
-}
-
-static int category_enabled(const Instance *inst, fmi2String category) {
-    if (!inst->host_logging) return 0;
-    if (inst->n_categories == 0) return 1;
-    for (size_t i = 0; i < inst->n_categories; i++) {
-        if (strcmp(inst->categories[i], "logAll") == 0) return 1;
-        if (category && strcmp(inst->categories[i], category) == 0) return 1;
-    }
-    return 0;
-}
 
 /* Sends an already formatted message to the host, if it has a logger. */
 static void host_log(const fmi2CallbackFunctions *host, fmi2String name, fmi2Status status, fmi2String category,
@@ -203,7 +185,7 @@ static void relay_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Stat
     if (text) vsnprintf(text, (size_t)length + 1, message, args);
     va_end(args);
     if (status == fmi2Error) inst->error_logged = 1;
-    if (status >= fmi2Warning || category_enabled(inst, category))
+    if (status >= fmi2Warning || flexarm_log_filter_passes(&inst->log_filter, category))
         host_log(&inst->host, name, status, category, text ? text : message);
     free(text);
 }
@@ -351,7 +333,7 @@ FMI2_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     inst->callbacks = inst->host;
     inst->callbacks.logger = relay_logger;
     inst->callbacks.componentEnvironment = inst;
-    inst->host_logging = loggingOn;
+    inst->log_filter.logging_on = loggingOn;
     constructing = inst;
     inst->inner = inner.fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &inst->callbacks,
                                         visible, fmi2True);
@@ -368,7 +350,7 @@ FMI2_EXPORT void fmi2FreeInstance(fmi2Component c) {
     if (!inst) return;
     inst->shared = NULL;
     inner.fmi2FreeInstance(inst->inner);
-    free_categories(inst);
+    flexarm_log_filter_clear(&inst->log_filter);
     free(inst);
 }
 
@@ -377,18 +359,7 @@ FMI2_EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingO
                                            const fmi2String categories[]) {
     Instance *inst = (Instance *)c;
     if (!inst) return fmi2Error;
-    free_categories(inst);
-    inst->host_logging = loggingOn;
-    if (nCategories > 0 && categories) {
-        inst->categories = calloc(nCategories, sizeof *inst->categories);
-        if (!inst->categories) return fmi2Error;
-        for (size_t i = 0; i < nCategories; i++) {
-            inst->categories[i] = strdup(categories[i] ? categories[i] : "");
-            if (!inst->categories[i]) return fmi2Error;
-            inst->n_categories = i + 1;
-        }
-    }
-    return fmi2OK;
+    return flexarm_log_filter_set(&inst->log_filter, loggingOn, nCategories, categories) ? fmi2OK : fmi2Error;
 }
 
 /* The call forwarded to the inner binary, its status mapped. */

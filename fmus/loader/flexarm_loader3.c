@@ -32,6 +32,7 @@
 #include <string.h>
 
 #include "fmi3Functions.h"
+#include "flexarm_log_filter.h"
 #include "flexarm_python.h"
 #include "flexarm_shared.h"
 
@@ -160,34 +161,15 @@ typedef struct {
     flexarm_shared *shared;             /* the Python slave's block, NULL when it has none (or is gone) */
     fmi3InstanceEnvironment environment; /* the host's */
     fmi3LogMessageCallback logMessage;   /* the host's, may be NULL */
-    int host_logging;
-    size_t n_categories;
-    char **categories;
+    flexarm_log_filter log_filter;      /* the host's logging choice */
     int error_logged;                    /* the slave logged an fmi3Error during the current call */
 } Instance;
-
-static void free_categories(Instance *inst) {
-    for (size_t i = 0; i < inst->n_categories; i++) free(inst->categories[i]);
-    free(inst->categories);
-    inst->categories = NULL;
-    inst->n_categories = 0;
-}
-
-static int category_enabled(const Instance *inst, fmi3String category) {
-    if (!inst->host_logging) return 0;
-    if (inst->n_categories == 0) return 1;
-    for (size_t i = 0; i < inst->n_categories; i++) {
-        if (strcmp(inst->categories[i], "logAll") == 0) return 1;
-        if (category && strcmp(inst->categories[i], category) == 0) return 1;
-    }
-    return 0;
-}
 
 static void relay_logger(fmi3InstanceEnvironment environment, fmi3Status status, fmi3String category,
                          fmi3String message) {
     Instance *inst = (Instance *)environment;
     if (status == fmi3Error) inst->error_logged = 1;
-    if (inst->logMessage && (status >= fmi3Warning || category_enabled(inst, category)))
+    if (inst->logMessage && (status >= fmi3Warning || flexarm_log_filter_passes(&inst->log_filter, category)))
         inst->logMessage(inst->environment, status, category, message);
 }
 
@@ -267,7 +249,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     if (!inst) return NULL;
     inst->environment = instanceEnvironment;
     inst->logMessage = logMessage;
-    inst->host_logging = loggingOn;
+    inst->log_filter.logging_on = loggingOn;
     constructing = inst;
     inst->inner = inner.fmi3InstantiateCoSimulation(instanceName, instantiationToken, resourcePath, visible,
                                                     fmi3True, fmi3False, fmi3False, NULL, 0, inst, relay_logger,
@@ -308,7 +290,7 @@ void fmi3FreeInstance(fmi3Instance instance) {
     if (!inst) return;
     inst->shared = NULL;
     inner.fmi3FreeInstance(inst->inner);
-    free_categories(inst);
+    flexarm_log_filter_clear(&inst->log_filter);
     free(inst);
 }
 
@@ -317,18 +299,7 @@ fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, siz
                                const fmi3String categories[]) {
     Instance *inst = (Instance *)instance;
     if (!inst) return fmi3Error;
-    free_categories(inst);
-    inst->host_logging = loggingOn;
-    if (nCategories > 0 && categories) {
-        inst->categories = calloc(nCategories, sizeof *inst->categories);
-        if (!inst->categories) return fmi3Error;
-        for (size_t i = 0; i < nCategories; i++) {
-            inst->categories[i] = strdup(categories[i] ? categories[i] : "");
-            if (!inst->categories[i]) return fmi3Error;
-            inst->n_categories = i + 1;
-        }
-    }
-    return fmi3OK;
+    return flexarm_log_filter_set(&inst->log_filter, loggingOn, nCategories, categories) ? fmi3OK : fmi3Error;
 }
 
 /* The call forwarded to the inner binary, its status mapped; fmi3Error if the binary lacks it. */

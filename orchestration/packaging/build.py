@@ -35,7 +35,7 @@ import flexarm.fmus
 from flexarm.fmus.base.about import PACKAGE_VERSION
 from flexarm.fmus.c_compiler import find_c_compiler
 from flexarm.fmus.controller import native_library as controller_library
-from flexarm.fmus.plant import native_library
+from flexarm.fmus.plant import native_library as plant_library
 from flexarm.fmus.reference import native_library as trajectory_library
 from flexarm.orchestration.errors import BuildError
 
@@ -321,27 +321,28 @@ def fmus_package_files(module: str, extra_modules: Mapping[str, Path] = {}) -> D
     return {**carried_parts(module, extra_modules), **extra_modules}
 
 
+#: The compiled library of each FMU package: (its subpackage, its native_library module, what the FMU
+#: does without it - without a C compiler it runs the library's plain-Python twin).
+NATIVE_LIBRARIES = (
+    ("plant", plant_library, "FlexibleArm.fmu will run its slow plain-Python integrator"),
+    ("controller", controller_library, "the controller FMUs will run their slow plain-Python laws"),
+    ("reference", trajectory_library, "TipTrajectory.fmu will compute its outputs in Python"),
+)
+
+
 def add_native_libraries(module: str) -> Callable[[Path], None]:
-    """What puts the compiled libraries the FMU of `module` runs into its package copy."""
+    """What puts the compiled library of `module`'s subpackage (`NATIVE_LIBRARIES`) into the FMU's
+    package copy, as ``<subpackage>/native/<library>``; without a C compiler, a warning."""
     def add(package_dir: Path) -> None:
-        _add_plant_library(package_dir, module)
-        _add_controller_library(package_dir, module)
-        _add_trajectory_library(package_dir, module)
+        for subpackage, library_module, without in NATIVE_LIBRARIES:
+            if not module.startswith(f"{FMUS_PACKAGE}.{subpackage}."):
+                continue
+            library = library_module.cached_library()
+            if library is None:
+                warnings.warn(f"no C compiler: {without}")
+                return
+            shutil.copy2(library, package_dir / subpackage / "native" / library_module.LIBRARY_NAME)
     return add
-
-
-def _add_plant_library(package_dir: Path, module: str) -> None:
-    """Put the compiled plant library (see fmus.plant.native_library) into the plant's FMU.
-
-    Without a C compiler the FMU runs the library's plain-Python twin, much slower.
-    """
-    if not module.startswith("flexarm.fmus.plant."):
-        return
-    library = native_library.cached_library()
-    if library is None:
-        warnings.warn("no C compiler: FlexibleArm.fmu will run its slow plain-Python integrator")
-        return
-    shutil.copy2(library, package_dir / "plant" / "native" / native_library.LIBRARY_NAME)
 
 
 def _read_stamp(out_dir: Path) -> Dict[str, str]:
@@ -351,34 +352,6 @@ def _read_stamp(out_dir: Path) -> Dict[str, str]:
     except (OSError, ValueError):
         return {}
     return stamp if isinstance(stamp, dict) else {}
-
-
-def _add_controller_library(package_dir: Path, module: str) -> None:
-    """Put the compiled controller library (see fmus.controller.native_library) into a controller's FMU.
-
-    Without a C compiler the FMU runs the library's plain-Python twin, about twenty times slower.
-    """
-    if not module.startswith("flexarm.fmus.controller."):
-        return
-    library = controller_library.cached_library()
-    if library is None:
-        warnings.warn("no C compiler: the controller FMUs will run their slow plain-Python laws")
-        return
-    shutil.copy2(library, package_dir / "controller" / "native" / controller_library.LIBRARY_NAME)
-
-
-def _add_trajectory_library(package_dir: Path, module: str) -> None:
-    """Put the compiled trajectory library (see fmus.reference.native_library) into the trajectory's FMU.
-
-    Without a C compiler the FMU computes its outputs in Python, and every step goes through Python.
-    """
-    if not module.startswith("flexarm.fmus.reference."):
-        return
-    library = trajectory_library.cached_library()
-    if library is None:
-        warnings.warn("no C compiler: TipTrajectory.fmu will compute its outputs in Python")
-        return
-    shutil.copy2(library, package_dir / "reference" / "native" / trajectory_library.LIBRARY_NAME)
 
 
 def build_fmus(out_dir: Path = Path("build/fmus"), force: bool = False) -> Dict[str, Path]:

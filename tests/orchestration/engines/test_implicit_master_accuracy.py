@@ -9,15 +9,16 @@ rows both runs write, every 1 ms.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
-import numpy as np
 import pytest
 
 from flexarm.orchestration.engines.results_file import read_results
 from flexarm.orchestration.engines.runner import RESULTS_CSV, run_scenario
 from flexarm.orchestration.engines.scenarios import make_scenario
 from flexarm.orchestration.errors import COMPLETED, DIVERGED
+from flexarm.orchestration.studies.master_comparison import max_error, rms_velocity
 
 pytestmark = pytest.mark.slow
 FROM = 0.01
@@ -42,20 +43,11 @@ class Runs:
             self.made[key] = (metrics, read_results(out / RESULTS_CSV))
         return self.made[key]
 
-    def error(self, master: str = "implicit", **changes):
-        """Per link, max |y - y_monolithic| over t >= FROM."""
+    def error(self, master: str = "implicit", **changes) -> float:
+        """max |y - y_monolithic| over both links and t >= FROM (`master_comparison.max_error`)."""
         _, results = self(master, **changes)
         _, reference = self("monolithic", **changes)
-        n = min(len(results.time), len(reference.time))
-        assert np.allclose(results.time[:n], reference.time[:n])
-        keep = results.time[:n] >= FROM
-        return [float(np.max(np.abs(results[f"plant.y[{i}]"][:n][keep] - reference[f"plant.y[{i}]"][:n][keep])))
-                for i in (1, 2)]
-
-
-def rms_velocity(results, link: int, start: float, end: float) -> float:
-    window = (results.time >= start) & (results.time <= end)
-    return float(np.sqrt(np.mean(results[f"plant.theta_dot[{link}]"][window] ** 2)))
+        return max_error(results, reference, (FROM, math.inf))
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +65,7 @@ def test_lewis_case_2_converges_to_the_monolithic_run(runs):
     for step in (4e-4, 2e-4, 1e-4):
         metrics, _ = lewis(step=step)
         assert metrics["status"] == COMPLETED and metrics["iteration"]["unconverged_steps"] == 0
-        errors.append(max(lewis.error(step=step)))
+        errors.append(lewis.error(step=step))
     assert errors[-1] < 1e-3
     for coarse, fine in zip(errors, errors[1:]):
         assert coarse > 1.4 * fine
@@ -96,8 +88,8 @@ def test_proposed_case_1_tracks_the_monolithic_run(runs):
     metrics, _ = proposed()
     assert metrics["status"] == COMPLETED
     implicit, explicit = proposed.error(), proposed.error("gauss-seidel")
-    assert max(implicit) < 1e-3
-    assert max(explicit) > 10 * max(implicit)
+    assert implicit < 1e-3
+    assert explicit > 10 * implicit
 
 
 def test_proposed_case_1_at_a_ten_times_longer_step(runs):
@@ -105,18 +97,18 @@ def test_proposed_case_1_at_a_ten_times_longer_step(runs):
     coarse = runs(1, "proposed", 0.0, 0.3, step=1e-3)
     metrics, _ = coarse()
     assert metrics["status"] == COMPLETED
-    assert max(coarse.error()) < 2e-3
+    assert coarse.error() < 2e-3
 
 
 def test_proposed_case_2_does_not_chatter(runs):
     """Target 4 over 0.05-0.1 s: joint 2's velocity. Measured RMS: implicit 0.82 rad/s, monolithic 0.83,
     Gauss-Seidel 52."""
     alpha05 = runs(2, "proposed", 0.5, 0.1)
-    implicit, monolithic, explicit = (rms_velocity(alpha05(m)[1], 2, 0.05, 0.1)
+    implicit, monolithic, explicit = (rms_velocity(alpha05(m)[1], (0.05, 0.1))
                                       for m in ("implicit", "monolithic", "gauss-seidel"))
     assert abs(implicit - monolithic) < 0.2 * monolithic
     assert explicit > 20 * implicit
-    assert max(alpha05.error()) < 5e-3          # measured 1.4e-3 / 1.6e-4 rad
+    assert alpha05.error() < 5e-3          # measured 1.4e-3 / 1.6e-4 rad
     # the plant warns once when link 1 leaves the small-deflection range; stepped again after a
     # rollback it warns again, and the run lists the warning once
     warnings = alpha05()[0]["warnings"]
