@@ -9,8 +9,9 @@ the value references of the inputs they depend on directly. The instantiation to
 like the FMI 2.0 GUID, from the model's name, version, variables and structure.
 
 The co-simulation capabilities declared: variable communication steps, FMU state get/set and
-serialization; not declared: event mode, clocks, intermediate updates, directional derivatives,
-early return (see the FMU interface documentation for why).
+serialization, early return from fmi3DoStep where the model does it (the plant); not declared:
+event mode, clocks, intermediate updates, directional derivatives (see the FMU interface
+documentation for why).
 """
 from typing import Any, Dict, List, Mapping, Optional, Sequence
 from xml.etree.ElementTree import Element, SubElement
@@ -24,10 +25,12 @@ from .variables import ScalarVariableSpec
 
 def fmi3_model_description(model_name: str, description: str, scalars: Sequence[ScalarVariableSpec],
                            starts: Mapping[int, Any], log_categories: Mapping[str, str],
-                           default_experiment: Optional[Mapping[str, float]]) -> Element:
+                           default_experiment: Optional[Mapping[str, float]],
+                           might_return_early: bool = False) -> Element:
     """The FMI 3.0 ``fmiModelDescription`` element of model `model_name` (class name =
     modelIdentifier) with the variables of `scalars` (FMI 2.0 value reference = position) and
-    `starts` {FMI 2.0 value reference: start value} of the parameters and inputs."""
+    `starts` {FMI 2.0 value reference: start value} of the parameters and inputs;
+    `might_return_early`: the model may return early from fmi3DoStep."""
     variables = fmi3_variables(scalars)
     variables_node = _model_variables(variables, starts)
     structure = _model_structure(variables)
@@ -39,7 +42,8 @@ def fmi3_model_description(model_name: str, description: str, scalars: Sequence[
         modelIdentifier=model_name, needsExecutionTool="true", canBeInstantiatedOnlyOncePerProcess="false",
         canGetAndSetFMUState="true", canSerializeFMUState="true", providesDirectionalDerivatives="false",
         canHandleVariableCommunicationStepSize="true", maxOutputDerivativeOrder="0",
-        providesIntermediateUpdate="false", mightReturnEarlyFromDoStep="false",
+        providesIntermediateUpdate="false",
+        mightReturnEarlyFromDoStep="true" if might_return_early else "false",
         canReturnEarlyAfterIntermediateUpdate="false", hasEventMode="false"))
     append_common_parts(root, scalars, log_categories, default_experiment, units=["s"])   # the unit of time
     root.append(variables_node)

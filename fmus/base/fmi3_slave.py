@@ -19,12 +19,16 @@ checks, state machine, FMU state and native code, is `FlexarmSlave`'s; this clas
 
 The stop time and tolerance of ``fmi3EnterInitializationMode`` are not used (the models need
 neither). ``fmi3DoStep`` is the model's step: fmi3OK, or fmi3Discard when the model refuses or
-diverges (pythonfmu3's binary then reports the step's start as lastSuccessfulTime).
+diverges (pythonfmu3's binary then reports the step's start as lastSuccessfulTime); a model that
+stops inside the step where the host allowed early return (`early_return_allowed`) reports the time
+it reached to the loader, which returns it as lastSuccessfulTime with earlyReturn
+(:mod:`.fmi3_early_return`).
 """
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Union
 
 from pythonfmu3.logmsg import LogMsg
 
+from .fmi3_early_return import EarlyReturn, LoaderEarlyReturn
 from .fmi3_model_description import fmi3_model_description
 from .fmi3_variables import TIME_VR, Fmi3Variable, fmi3_variables
 from .slave import FlexarmSlave
@@ -41,6 +45,23 @@ class Fmi3Slave(FlexarmSlave):
     api = "fmi3"
     log_is_format = False
     binary_platform = "x86_64-linux"
+
+    def early_return_allowed(self) -> bool:
+        return self._early_return_loader().allowed()
+
+    def _early_return_loader(self) -> LoaderEarlyReturn:
+        loader = self.__dict__.get("_early_return")
+        if loader is None:
+            resources = self.resources if self._inside_fmu_binary else None
+            loader = self.__dict__["_early_return"] = LoaderEarlyReturn(resources, type(self).__name__,
+                                                                        self.binary_platform)
+        return loader
+
+    def do_step(self, current_time: float, step_size: float) -> Union[bool, EarlyReturn]:
+        result = super().do_step(current_time, step_size)
+        if isinstance(result, EarlyReturn):
+            self._early_return_loader().report(result.time)
+        return result
 
     def _fmi3_variables(self) -> Dict[int, Fmi3Variable]:
         """The FMI 3.0 variables by value reference (made on first use: all are declared by then)."""
@@ -136,4 +157,5 @@ class Fmi3Slave(FlexarmSlave):
     def to_xml(self, model_options: Optional[Dict[str, str]] = None) -> Any:
         """The complete FMI 3.0 modelDescription (see :mod:`.fmi3_model_description`)."""
         return fmi3_model_description(type(self).__name__, self.description, self.scalar_variables,
-                                      self.start_values(), self.log_categories, self.default_experiment)
+                                      self.start_values(), self.log_categories, self.default_experiment,
+                                      self.might_return_early)

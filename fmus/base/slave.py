@@ -28,6 +28,7 @@ from pythonfmu.enums import Fmi2Status
 from .about import AUTHOR, LICENSE, PACKAGE_VERSION
 from .access import PlanCache, Reader, WritePlan, read_plan, write_plan
 from .fast_path import FastPath, NativeFunction
+from .fmi3_early_return import EarlyReturn
 from .fmu_state import StateLayout
 from .lifecycle import (
     INITIALIZATION,
@@ -73,6 +74,9 @@ class FlexarmSlave(Fmi2Slave):
     log_is_format = True
     #: The folder of the FMU's binary under binaries/ (FMI 2.0's name of the platform).
     binary_platform = "linux64"
+    #: Whether `advance` may return `EarlyReturn` when `early_return_allowed` (FMI 3.0's
+    #: mightReturnEarlyFromDoStep).
+    might_return_early = False
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -215,8 +219,9 @@ class FlexarmSlave(Fmi2Slave):
         """Check parameters together and compute calculated parameters and outputs at the start time."""
 
     @abstractmethod
-    def advance(self, t: float, h: float) -> bool:
-        """Advance from t to t + h; return False to report fmi2Discard, raise FmuInputError for caller errors."""
+    def advance(self, t: float, h: float) -> Union[bool, EarlyReturn]:
+        """Advance from t to t + h; return False to report fmi2Discard, `EarlyReturn` when it stopped
+        inside the step (only if `early_return_allowed`), raise FmuInputError for caller errors."""
 
     def internal_state(self) -> Dict[str, np.ndarray]:
         """The slave's state beyond its declared variables, the time and the FMI state (e.g. an
@@ -301,12 +306,20 @@ class FlexarmSlave(Fmi2Slave):
             self.on_initialize()
             self._initial_values_current = True
 
-    def do_step(self, current_time: float, step_size: float) -> bool:
-        def call() -> bool:
+    def early_return_allowed(self) -> bool:
+        """Whether `advance` may stop inside the step and return `EarlyReturn` (FMI 3.0 only, when
+        the host allowed it: `fmi3_slave.Fmi3Slave`); never in FMI 2.0."""
+        return False
+
+    def do_step(self, current_time: float, step_size: float) -> Union[bool, EarlyReturn]:
+        def call() -> Union[bool, EarlyReturn]:
             function = self.fmi_function("DoStep")
             require_state(function, self.state, STEPPING)
             check_step(current_time, step_size, self.time, function)
             completed = self.advance(float(current_time), float(step_size))
+            if isinstance(completed, EarlyReturn):   # only when early_return_allowed()
+                self.time = completed.time
+                return completed
             if not isinstance(completed, (bool, np.bool_)):
                 raise TypeError(f"{type(self).__name__}.advance must return True or False, not {completed!r}")
             if completed:

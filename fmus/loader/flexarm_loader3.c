@@ -17,8 +17,12 @@
  *    library writes startTime into the slave's time in the block the slave attached while it was
  *    constructed (flexarm_loader_attach, flexarm_shared.h), forwards the call, and puts the old time
  *    back if the slave refused it; the stop time and tolerance are not used by the models;
- *  - fmi3DoStep: the binary sets only lastSuccessfulTime, so eventHandlingNeeded, terminateSimulation
- *    and earlyReturn are set to false here (the FMUs have no event mode and do not return early);
+ *  - fmi3DoStep: the binary sets lastSuccessfulTime and terminateSimulation only, so
+ *    eventHandlingNeeded and earlyReturn are false here (the FMUs have no event mode); early return:
+ *    the host's earlyReturnAllowed of fmi3InstantiateCoSimulation is kept with the instance, and while
+ *    fmi3DoStep runs the Python slave may ask for it (flexarm_loader3_early_return_allowed) and report
+ *    that it stopped inside the step (flexarm_loader3_returned_early, fmus/base/fmi3_early_return.py);
+ *    this library then returns earlyReturn = true with lastSuccessfulTime = the time it stopped at;
  *  - Model Exchange and Scheduled Execution are not offered: their fmi3Instantiate* return NULL.
  *
  * This library does not serve calls from the block without Python (the FMI 2.0 loader's fast path):
@@ -163,6 +167,9 @@ typedef struct {
     fmi3LogMessageCallback logMessage;   /* the host's, may be NULL */
     flexarm_log_filter log_filter;      /* the host's logging choice */
     int error_logged;                    /* the slave logged an fmi3Error during the current call */
+    int early_return_allowed;            /* the host's earlyReturnAllowed */
+    int returned_early;                  /* the slave stopped the current fmi3DoStep early ... */
+    double early_time;                   /* ... at this time */
 } Instance;
 
 static void relay_logger(fmi3InstanceEnvironment environment, fmi3Status status, fmi3String category,
@@ -189,6 +196,21 @@ FMI3_ATTACH_EXPORT int flexarm_loader_attach(flexarm_shared *shared, size_t size
     if (!inst || !shared || size != sizeof *shared || shared->version != FLEXARM_SHARED_VERSION) return 0;
     inst->shared = shared;
     constructing = NULL;
+    return 1;
+}
+
+/* The instance whose fmi3DoStep runs on this thread (the Python slave steps on the caller's thread). */
+static __thread Instance *stepping;
+
+/* Called by the Python slave inside fmi3DoStep: 1 if the host allowed early return, else 0. */
+FMI3_ATTACH_EXPORT int flexarm_loader3_early_return_allowed(void) { return stepping && stepping->early_return_allowed; }
+
+/* Called by the Python slave inside fmi3DoStep when it stopped the step early at `time` (its new
+ * time); 1 if taken, 0 if no fmi3DoStep runs on this thread or the host did not allow early return. */
+FMI3_ATTACH_EXPORT int flexarm_loader3_returned_early(double time) {
+    if (!stepping || !stepping->early_return_allowed) return 0;
+    stepping->returned_early = 1;
+    stepping->early_time = time;
     return 1;
 }
 
@@ -237,7 +259,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                                          fmi3InstanceEnvironment instanceEnvironment,
                                          fmi3LogMessageCallback logMessage,
                                          fmi3IntermediateUpdateCallback intermediateUpdate) {
-    (void)eventModeUsed, (void)earlyReturnAllowed, (void)requiredIntermediateVariables;
+    (void)eventModeUsed, (void)requiredIntermediateVariables;
     (void)nRequiredIntermediateVariables, (void)intermediateUpdate;
     char error[8192];
     const char *problem = prepare(resourcePath ? resourcePath : "", error, sizeof error);
@@ -250,6 +272,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     inst->environment = instanceEnvironment;
     inst->logMessage = logMessage;
     inst->log_filter.logging_on = loggingOn;
+    inst->early_return_allowed = earlyReturnAllowed != fmi3False;
     constructing = inst;
     inst->inner = inner.fmi3InstantiateCoSimulation(instanceName, instantiationToken, resourcePath, visible,
                                                     fmi3True, fmi3False, fmi3False, NULL, 0, inst, relay_logger,
@@ -363,7 +386,17 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     *eventHandlingNeeded = *terminateSimulation = *earlyReturn = fmi3False;
     *lastSuccessfulTime = currentCommunicationPoint;
     inst->error_logged = 0;
-    return settle(inst, inner.fmi3DoStep(inst->inner, currentCommunicationPoint, communicationStepSize,
-                                         noSetFMUStatePriorToCurrentPoint, eventHandlingNeeded, terminateSimulation,
-                                         earlyReturn, lastSuccessfulTime));
+    inst->returned_early = 0;
+    Instance *outer = stepping;   /* a host stepping another instance from inside a callback */
+    stepping = inst;
+    const fmi3Status status = settle(inst, inner.fmi3DoStep(inst->inner, currentCommunicationPoint,
+                                                            communicationStepSize, noSetFMUStatePriorToCurrentPoint,
+                                                            eventHandlingNeeded, terminateSimulation, earlyReturn,
+                                                            lastSuccessfulTime));
+    stepping = outer;
+    if (inst->returned_early && status <= fmi3Warning) {
+        *earlyReturn = fmi3True;
+        *lastSuccessfulTime = inst->early_time;
+    }
+    return status;
 }

@@ -5,15 +5,22 @@ integration over each communication step with the torque held). The outputs depe
 never directly on the torque input, so a master can close a loop through this FMU without an algebraic
 loop. With the plant's C library the whole step runs in C (:mod:`.native_step`), which the FMU's loader
 also calls directly; without it, in Python.
+
+A step whose end state left the model's range (`ArmModel.divergence`) is discarded (fmi2Discard,
+fmi3Discard), the state kept at the step's start; in FMI 3.0, when the host allowed early return,
+the plant instead stops at the time inside the step where the arm reaches the limit
+(:mod:`.divergence_time`), with its state and outputs there, and asks the host to end the run.
 """
-from typing import Any, Dict, Optional, Tuple
+from typing import Any, Callable, Dict, Optional, Tuple, Union
 
 import numpy as np
 from pythonfmu.enums import Fmi2Status
 
 from ..base import FlexarmSlave
+from ..base.fmi3_early_return import EarlyReturn
 from .arm_model import MAX_MODES, NON_FINITE_STATE, ArmModel, ArmOutputs, ArmParameters, ratio_divergence
-from .integrator import NOT_FINITE, STEP_UNDERFLOW, Ros34pw2Integrator, StepFailure
+from .divergence_time import LOCATION_ACCURACY, last_valid_duration
+from .integrator import NOT_FINITE, OK, STEP_UNDERFLOW, Ros34pw2Integrator, StepFailure
 from .native_step import DIVERGED, PASSES_LIMIT, STATE_NOT_FINITE, PlantStep
 
 _DEFAULTS = ArmParameters()
@@ -35,6 +42,7 @@ class FlexibleArm(FlexarmSlave):
                    "(De Luca and Siciliano) with clamped-mass modes, exact kinetic energy, payload and "
                    "structural damping D = c sqrt(K); output y = theta + alpha d / l")
     default_experiment = dict(start_time=0.0, stop_time=20.0, step_size=1e-3)
+    might_return_early = True   # FMI 3.0: at the time of divergence, where the host allows it
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -142,7 +150,7 @@ class FlexibleArm(FlexarmSlave):
         else:
             self._publish(model.outputs(x, self.alpha))
 
-    def advance(self, t: float, h: float) -> bool:
+    def advance(self, t: float, h: float) -> Union[bool, EarlyReturn]:
         native = self.native
         if native is None:
             return self._advance_in_python(t, h)
@@ -151,37 +159,81 @@ class FlexibleArm(FlexarmSlave):
             return self._integration_failed(t, h, native.failure(status))
         if status in (STATE_NOT_FINITE, DIVERGED):
             reason = ratio_divergence(native.ratio_new, self.divergence_ratio) if status == DIVERGED else None
-            return self._diverged(t, h, reason or NON_FINITE_STATE)
+            return self._diverged(t, h, reason or NON_FINITE_STATE, lambda s: native.step(s) in (OK, PASSES_LIMIT),
+                                  lambda s: self._take_native(t, s))
         native.commit()
         if status == PASSES_LIMIT:
             self._warn_deflection(t + h, self.deflection_ratio)
         return True
 
-    def _advance_in_python(self, t: float, h: float) -> bool:
+    def _advance_in_python(self, t: float, h: float) -> Union[bool, EarlyReturn]:
         """`advance` without the plant's library: the same step in Python and numpy."""
         model, integrator, x = self._running()
+        start_control = self.control.copy()
         try:
-            x = integrator.advance(x, self.tau, h)
+            x_new = integrator.advance(x, self.tau, h)
         except StepFailure as failure:
             return self._integration_failed(t, h, str(failure))
-        reason = model.divergence(x, self.divergence_ratio)
+        reason = model.divergence(x_new, self.divergence_ratio)
         if reason is not None:
-            return self._diverged(t, h, reason)
-        out = model.outputs(x, self.alpha)
-        self._running()[2][:] = x
+            def take(duration: float) -> None:
+                located = self._valid_in_python(duration, start_control)
+                assert located is not None, "the located step was found valid before"
+                self._take_in_python(located, t + duration)
+            return self._diverged(t, h, reason, lambda s: self._valid_in_python(s, start_control) is not None, take)
+        self._take_in_python(x_new, t + h)
+        return True
+
+    def _valid_in_python(self, duration: float, control: np.ndarray) -> Optional[np.ndarray]:
+        """The state after `duration` from the current one, the integrator starting from `control`,
+        if it is in the model's range, else None (the state is kept; the control vector advances)."""
+        model, integrator, x = self._running()
+        self.control[:] = control
+        try:
+            x_new = integrator.advance(x, self.tau, duration)
+        except StepFailure:
+            return None
+        return x_new if model.divergence(x_new, self.divergence_ratio) is None else None
+
+    def _take_in_python(self, x_new: np.ndarray, t_new: float) -> None:
+        """`x_new`, the state at t_new, becomes the state; its outputs are published."""
+        model, _, x = self._running()
+        out = model.outputs(x_new, self.alpha)
+        x[:] = x_new
         self._publish(out)
         if np.any(out.deflection_ratio > self.deflection_ratio_limit):
-            self._warn_deflection(t + h, out.deflection_ratio)
-        return True
+            self._warn_deflection(t_new, out.deflection_ratio)
+
+    def _take_native(self, t: float, duration: float) -> None:
+        """The C step of `duration` from t, found valid before, becomes the state."""
+        assert self.native is not None
+        status = self.native.step(duration)
+        self.native.commit()
+        if status == PASSES_LIMIT:
+            self._warn_deflection(t + duration, self.deflection_ratio)
 
     def _integration_failed(self, t: float, h: float, why: str) -> bool:
         self.log(f"integration failed in [{t:.6g}, {t + h:.6g}] s: {why}; state kept at t = {t:.6g} s",
                  Fmi2Status.discard)
         return False
 
-    def _diverged(self, t: float, h: float, reason: str) -> bool:
-        self.log(f"diverged at t = {t + h:.6g} s: {reason}; state kept at t = {t:.6g} s", Fmi2Status.discard)
-        return False
+    def _diverged(self, t: float, h: float, reason: str, valid: Callable[[float], bool],
+                  take: Callable[[float], None]) -> Union[bool, EarlyReturn]:
+        """The step from t by h ends diverged for `reason`: discard it (state kept at t) or, where the
+        host allowed early return, stop at the time the arm reaches the limit (:mod:`.divergence_time`).
+        `valid(s)`: whether the state after a step of duration s from t is in the model's range
+        (nothing taken); `take(s)`: that state becomes the state."""
+        if not self.early_return_allowed():
+            self.log(f"diverged at t = {t + h:.6g} s: {reason}; state kept at t = {t:.6g} s", Fmi2Status.discard)
+            return False
+        duration = last_valid_duration(valid, h)
+        stop = t + duration
+        if duration > 0.0:
+            take(duration)
+        self.log(f"diverged at t = {stop:.9g} s (located to {LOCATION_ACCURACY:g} s; at the step's end "
+                 f"t = {t + h:.6g} s {reason}); returned early with the state at t = {stop:.9g} s and asks "
+                 "to end the simulation", Fmi2Status.warning)
+        return EarlyReturn(stop)
 
     @property
     def _deflection_warned(self) -> bool:
