@@ -10,6 +10,12 @@ signature of fmpy's fmi2SetReal, fmi2GetReal and fmi2DoStep on element value ref
 of them translated once (hosts reuse a few lists), so the master's loop is the same for both
 versions. An FMI call above fmi3Warning raises fmpy's FMICallException, as in FMI 2.0.
 
+Early return: a unit made with ``early_return=True`` instantiates its FMU with
+``earlyReturnAllowed = fmi3True``; an fmi3DoStep that returns with ``earlyReturn = fmi3True`` stopped
+inside the step at lastSuccessfulTime (the plant does so where the arm diverges, and asks to end
+the run), which the step function raises as `EarlyReturned`, an FMICallException with the status of
+a discard, so the masters end the run as they end it on fmi3Discard, at that time.
+
 `make_unit` gives the unit class of a description's FMI version.
 """
 from __future__ import annotations
@@ -20,7 +26,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import fmpy
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Error, fmi3Fatal, fmi3Float64
+from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Discard, fmi3Error, fmi3Fatal, fmi3Float64
 from fmpy.model_description import ModelDescription, ModelVariable
 
 from .fmi3_elements import ElementView, start_images
@@ -30,10 +36,23 @@ from .fmu_unit import FmuUnit, status_name
 _ACCESS = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
 
 
-def make_unit(name: str, path, description: ModelDescription) -> FmuUnit:
-    """The unit of one instance of the FMU at `path`: `Fmu3Unit` for an FMI 3.0 description, else `FmuUnit`."""
+class EarlyReturned(FMICallException):
+    """fmi3DoStep returned with earlyReturn = fmi3True: the FMU stopped inside the step at `time`."""
+
+    def __init__(self, time: float, terminate: bool):
+        super().__init__("fmi3DoStep", fmi3Discard)
+        self.time, self.terminate = time, terminate
+
+    def __str__(self) -> str:
+        asks = " and asked to end the simulation" if self.terminate else ""
+        return f"fmi3DoStep returned early at t = {self.time:.9g} s{asks}"
+
+
+def make_unit(name: str, path, description: ModelDescription, early_return: bool = False) -> FmuUnit:
+    """The unit of one instance of the FMU at `path`: `Fmu3Unit` for an FMI 3.0 description (allowing
+    early return from fmi3DoStep if `early_return`), else `FmuUnit`."""
     if isinstance(description, ElementView):
-        return Fmu3Unit(name, path, description)
+        return Fmu3Unit(name, path, description, early_return)
     return FmuUnit(name, path, description)
 
 
@@ -42,9 +61,10 @@ class Fmu3Unit(FmuUnit):
 
     api = "fmi3"
 
-    def __init__(self, name: str, path, description: ElementView):
+    def __init__(self, name: str, path, description: ElementView, early_return: bool = False):
         super().__init__(name, path, description)
         self.view = description
+        self.early_return = early_return   # earlyReturnAllowed of fmi3InstantiateCoSimulation
         self.fmu3: Optional[FMU3Slave] = None
         #: the current values of every settable array: value reference -> values
         self._images: Dict[int, List[Any]] = start_images(description)
@@ -54,12 +74,13 @@ class Fmu3Unit(FmuUnit):
         self._on_log(environment, b"", status, category, message)
 
     def instantiate(self) -> None:
-        """Extract the FMU, load its binary and call fmi3InstantiateCoSimulation (logging on)."""
+        """Extract the FMU, load its binary and call fmi3InstantiateCoSimulation (logging on,
+        earlyReturnAllowed = `early_return`)."""
         md = self.description
         self._unzip_dir = fmpy.extract(self.path)
         self.fmu3 = FMU3Slave(guid=md.guid, unzipDirectory=self._unzip_dir,
                               modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.name)
-        self.fmu3.instantiate(loggingOn=True, logMessage=self._on_log3)
+        self.fmu3.instantiate(loggingOn=True, earlyReturnAllowed=self.early_return, logMessage=self._on_log3)
 
     @property
     def slave3(self) -> FMU3Slave:
@@ -155,6 +176,8 @@ class Fmu3Unit(FmuUnit):
 
         def step(component, t: float, h: float, no_earlier_state: Union[int, bool]) -> None:
             do_step(component, t, h, fmi3Boolean(bool(no_earlier_state)), *refs)
+            if early.value:
+                raise EarlyReturned(last.value, bool(terminate.value))
 
         return fmu.component, set_real, get_real, step
 

@@ -72,6 +72,7 @@ from .master import (
     StepFault,
     StopRequest,
     begin_point,
+    early_return_time,
     non_finite_message,
     step_failure,
     time_label,
@@ -213,11 +214,12 @@ class _ImplicitRun:
         t = t_next = t0
         k = written = 0
 
-        def ended(status: str, message: str) -> Outcome:
-            """End during step k: t_k is the last consistent point; write its row (kept in `prev`) if needed."""
+        def ended(status: str, message: str, reached: Optional[float]) -> Outcome:
+            """End during step k: t_k is the last consistent point; write its row (kept in `prev`) if needed.
+            reached: the time an instance returned early at, the run's end."""
             if written < k:
                 write(time_label(t0 + k * h), self.prev)
-            return self._outcome(status, t0 + k * h, message, k)
+            return self._outcome(status, t0 + k * h if reached is None else reached, message, k)
 
         try:
             begin_point(self.ports, row, self.columns, t0)
@@ -235,7 +237,7 @@ class _ImplicitRun:
                                              f"interrupted by the user at t={time_label(t_next)} s", k + 1)
             return self._outcome(COMPLETED, t0 + n_steps * h, "", n_steps)
         except StepEnded as end:
-            return ended(end.status, end.message)
+            return ended(end.status, end.message, end.time)
         except KeyboardInterrupt:           # no handler installed (not the main thread)
             return self._outcome(INTERRUPTED, t0 + written * h, "interrupted by the user", written)
         finally:
@@ -248,7 +250,8 @@ class _ImplicitRun:
         except _Diverged as diverged:
             raise StepEnded(DIVERGED, str(diverged)) from None
         except StepFault as fault:
-            raise StepEnded(*step_failure(fault, self.row, self.columns, t, t_next, True)) from None
+            raise StepEnded(*step_failure(fault, self.row, self.columns, t, t_next, True),
+                            early_return_time(fault)) from None
         except FmuCallError as error:       # saving or restoring a state failed
             raise StepEnded(FAILED, str(error)) from None
 

@@ -36,6 +36,10 @@ there (a result: the rows up to the last consistent point are kept); ``failed``
 when an instance returns fmi2Error or fmi2Fatal (message naming instance, time, FMU log);
 ``interrupted`` on Ctrl-C (the loop stops at the end of the current step). In every case the
 last consistent communication point is written to the sink even when it is off the output grid.
+An FMI 3.0 instance allowed to return early (`fmu3_unit.EarlyReturned`: the plant stopping where
+the arm diverges) ends the run as ``diverged`` at the time it returned at (the outcome's t_end);
+the rows stop at the last consistent communication point before it, since at that time only the
+instance that returned early is there (the others are still at, or already past, the step's start).
 """
 from __future__ import annotations
 
@@ -51,7 +55,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Discard, fmi2False, fmi2True
 
 from ..errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ConfigurationError
-from .fmu3_unit import make_unit
+from .fmu3_unit import EarlyReturned, make_unit
 from .fmu_unit import FmuCallError, FmuUnit, status_name
 from .native_steps import NOT_FINITE, GaussSeidelSteps
 from .system import SystemPlan
@@ -80,7 +84,8 @@ class RowSink(Protocol):
 @dataclass
 class Outcome:
     status: str
-    t_end: float                   # last consistent communication point (the last row written)
+    t_end: float                   # last consistent communication point (the last row written), or
+                                   # the time an instance returned early at (`early_return_time`)
     message: str = ""
     macro_steps: int = 0           # steps completed
     constants: Dict[str, float] = field(default_factory=dict)
@@ -270,6 +275,9 @@ def step_failure(fault: StepFault, row, columns: Sequence[str], t: float, t_next
     run diverged at the output, not failed at the instance that refused it.
     """
     function, status, unit = fault.error.function, fault.error.status, fault.port.unit
+    if isinstance(fault.error, EarlyReturned):
+        reason = unit.log[-1][1] if unit.log else "the FMU logged nothing"   # the early return's own message
+        return DIVERGED, f"{unit.name}: {fault.error}; FMU log: {reason}"
     if not math.isfinite(sum(row)):
         return DIVERGED, (f"{non_finite_message(row, columns, t_next)} ({unit.name} refused it: "
                           f"{unit.api}{status_name(status).capitalize()} from {function})")
@@ -278,13 +286,19 @@ def step_failure(fault: StepFault, row, columns: Sequence[str], t: float, t_next
     return (DIVERGED if status == fmi2Discard else FAILED), str(error)
 
 
+def early_return_time(fault: StepFault) -> Optional[float]:
+    """The time an instance returned early at, if that is what `fault` is (the run's end time)."""
+    return fault.error.time if isinstance(fault.error, EarlyReturned) else None
+
+
 class StepEnded(Exception):
     """A communication step ended the run: `status` (DIVERGED or FAILED) and the message saying why,
-    for a caller that takes the steps one by one (`begin_point`, `checked_step`)."""
+    for a caller that takes the steps one by one (`begin_point`, `checked_step`); `time`: the time
+    an instance returned early at, if one did."""
 
-    def __init__(self, status: str, message: str):
+    def __init__(self, status: str, message: str, time: Optional[float] = None):
         super().__init__(message)
-        self.status, self.message = status, message
+        self.status, self.message, self.time = status, message, time
 
 
 def begin_point(ports: Sequence[Port], row, columns: Sequence[str], t0: float) -> None:
@@ -307,7 +321,8 @@ def checked_step(ports: Sequence[Port], row, columns: Sequence[str],
         try:
             advance(t, h)
         except StepFault as fault:
-            raise StepEnded(*step_failure(fault, row, columns, t, t_next, gauss_seidel)) from None
+            raise StepEnded(*step_failure(fault, row, columns, t, t_next, gauss_seidel),
+                            early_return_time(fault)) from None
         if not math.isfinite(sum(row)):
             raise StepEnded(DIVERGED, non_finite_message(row, columns, t_next))
     return step
@@ -330,10 +345,11 @@ class StepLoop(Protocol):
 
 def simulate(plan: SystemPlan, *, master: str, stop_time: float, step: float,
              output_interval: Optional[float], sink: RowSink, progress, stop: StopRequest,
-             loop: Optional[StepLoop] = None) -> Outcome:
+             loop: Optional[StepLoop] = None, early_return: bool = True) -> Outcome:
     """Instantiate, initialize and step the system of `plan`, writing rows to `sink`.
 
-    loop: None for the fixed-step loop of this module.
+    loop: None for the fixed-step loop of this module. early_return: FMI 3.0 instances are allowed
+    to return early from fmi3DoStep (the run then ends at the time they return at).
     Raises ConfigurationError for anything that goes wrong before the first step (loading,
     start values the FMUs reject, initialization); everything later is reported in the Outcome.
     """
@@ -343,7 +359,7 @@ def simulate(plan: SystemPlan, *, master: str, stop_time: float, step: float,
     if loop is not None:
         loop.check(plan)
     run = _run if loop is None else loop.run
-    units = [make_unit(u.name, u.path, u.description) for u in plan.units]
+    units = [make_unit(u.name, u.path, u.description, early_return) for u in plan.units]
     try:
         constants = set_up(plan, units, stop_time)
         sink.begin(plan.columns, constants)
@@ -394,11 +410,12 @@ def _run(ports: List[Port], row, columns: Sequence[str], t0: float, h: float, n_
     t = t_next = t0
     k = written = 0
 
-    def ended(status: str, message: str) -> Outcome:
-        """End during step k: t_k is the last consistent point; write its row (kept in `prev`) if needed."""
+    def ended(status: str, message: str, reached: Optional[float] = None) -> Outcome:
+        """End during step k: t_k is the last consistent point; write its row (kept in `prev`) if needed.
+        reached: the time an instance returned early at, the run's end."""
         if written < k:
             write(time_label(t0 + k * h), prev)
-        return Outcome(status, time_label(t0 + k * h), message, k)
+        return Outcome(status, time_label(t0 + k * h if reached is None else reached), message, k)
 
     try:
         resolve(ports)
@@ -438,7 +455,7 @@ def _run(ports: List[Port], row, columns: Sequence[str], t0: float, h: float, n_
                                    f"interrupted by the user at t={time_label(t_next)} s", k + 1)
         return Outcome(COMPLETED, time_label(t0 + n_steps * h), "", n_steps)
     except StepFault as fault:
-        return ended(*step_failure(fault, row, columns, t, t_next, gauss_seidel))
+        return ended(*step_failure(fault, row, columns, t, t_next, gauss_seidel), early_return_time(fault))
     except KeyboardInterrupt:
         # no handler installed (not the main thread): the rows already written are what is kept
         return Outcome(INTERRUPTED, time_label(t0 + written * h), "interrupted by the user", written)

@@ -43,10 +43,18 @@ def test_fmi2_fmi3_and_mixed_systems_give_the_same_csv(fmu_dir, fmu3_dir, tmp_pa
             np.testing.assert_allclose(rows[column], reference[column], rtol=0, atol=1e-12, err_msg=f"{name} {column}")
 
 
-def test_divergence_stops_an_fmi3_run_where_it_stops_an_fmi2_run(fmu_dir, fmu3_dir, tmp_path):
-    """The paper's case 1 with the proposed controller diverges within 0.1 s (the plant discards the step)."""
-    fmi2, _ = results(fmu_dir, tmp_path / "fmi2", "proposed", stop_time=0.1)
-    fmi3, _ = results(fmu3_dir, tmp_path / "fmi3", "proposed", stop_time=0.1)
+@pytest.mark.parametrize("master", ["gauss-seidel", "jacobi", "implicit"])
+def test_an_fmi3_run_ends_at_the_time_the_plant_returns_early(fmu_dir, fmu3_dir, tmp_path, master):
+    """The paper's case 1 with the proposed controller diverges within 0.1 s: the FMI 2.0 plant discards
+    the step, the FMI 3.0 plant returns early inside it, and the run ends at that time; the rows stop at
+    the last communication point before it in both."""
+    step = 1e-4
+    fmi2, rows2 = results(fmu_dir, tmp_path / "fmi2", "proposed", stop_time=0.1, master=master)
+    fmi3, rows3 = results(fmu3_dir, tmp_path / "fmi3", "proposed", stop_time=0.1, master=master)
     assert fmi2["status"] == fmi3["status"] == "diverged"
-    assert fmi3["t_end"] == fmi2["t_end"] < 0.1
-    assert "fmi3Discard from fmi3DoStep" in fmi3["message"]
+    assert "fmi2Discard from fmi2DoStep" in fmi2["message"]
+    assert fmi2["t_end"] < fmi3["t_end"] < fmi2["t_end"] + step < 0.1
+    assert f"plant: fmi3DoStep returned early at t = {fmi3['t_end']:.9g} s and asked to end the simulation" \
+        in fmi3["message"]
+    assert rows3["time"][-1] == rows2["time"][-1] == fmi2["t_end"]
+    np.testing.assert_allclose(rows3["plant.y[1]"], rows2["plant.y[1]"], rtol=0, atol=1e-12)
