@@ -31,6 +31,11 @@ C_HOST3_SOURCE = Path(__file__).resolve().parent / "fmi3_host.c"
 #: and for every message of the FMU (see fmi_host.c, fmi3_host.c).
 HOST_STOPPED = 3
 HOST_STOP = re.compile(r"^stopped: fmi[23]DoStep\((?P<time>[^,]+), [^)]+\) returned status (?P<status>\d+)$", re.M)
+#: The FMI 3.0 host's line for a step that returned early (`run_c_host` with early_return).
+HOST_EARLY_RETURN = re.compile(r"^stopped: fmi3DoStep\((?P<time>[^,]+), [^)]+\) returned early at (?P<last>\S+) "
+                               r"\(terminateSimulation = (?P<terminate>[01])\)$", re.M)
+#: The FMI 3.0 host's environment variable that makes it instantiate with earlyReturnAllowed.
+EARLY_RETURN_SETTING = "FLEXARM_HOST_EARLY_RETURN"
 HOST_MESSAGE = re.compile(r"^\[[^|\]]*\|(?P<status>\d+)\|[^\]]*\] (?P<text>.*)$")
 
 
@@ -59,11 +64,12 @@ def python_free_environment() -> Dict[str, str]:
 def run_c_host(host: Path, unzip_dir: Path, md: ModelDescription, start: float, step: float, n_steps: int,
                runs: int, inputs: Sequence[Tuple[int, float]], outputs: Sequence[int],
                rejected: Sequence[Tuple[int, float]] = (), environment: Optional[Dict[str, str]] = None,
-               timeout: float = 300.0) -> subprocess.CompletedProcess:
+               timeout: float = 300.0, early_return: bool = False) -> subprocess.CompletedProcess:
     """Run a C host (`compile_c_host`: the FMI 2.0 one for an FMI 2.0 `md`, the FMI 3.0 one for an
     `ElementView`) on an extracted FMU, without Python in its environment unless `environment` says
     otherwise. inputs: (value reference, value) set before every step; outputs: value references
-    read; rejected: (value reference, value) each of which must be refused with an error status."""
+    read; rejected: (value reference, value) each of which must be refused with an error status;
+    early_return: the FMI 3.0 host instantiates with earlyReturnAllowed (`host_early_return`)."""
     if isinstance(md, ElementView):
         variables = [",".join(_fmi3_arrays(md, inputs)) or "-",
                      ",".join(f"{md.elements[vr].vr}:{md.elements[vr].position}:{md.elements[vr].size}"
@@ -75,8 +81,10 @@ def run_c_host(host: Path, unzip_dir: Path, md: ModelDescription, start: float, 
         refused = [",".join(f"{vr}={value!r}" for vr, value in rejected)] if rejected else []
     arguments = [str(host), str(unzip_dir), md.coSimulation.modelIdentifier, md.guid, repr(start), repr(step),
                  str(n_steps), str(runs), *variables, *refused]
-    return subprocess.run(arguments, capture_output=True, text=True, timeout=timeout,
-                          env=python_free_environment() if environment is None else environment)
+    env = dict(python_free_environment() if environment is None else environment)
+    if early_return:
+        env[EARLY_RETURN_SETTING] = "1"
+    return subprocess.run(arguments, capture_output=True, text=True, timeout=timeout, env=env)
 
 
 def _fmi3_arrays(view: ElementView, assignments: Sequence[Tuple[int, float]]) -> List[str]:
@@ -102,6 +110,13 @@ def host_log(result: subprocess.CompletedProcess) -> Log:
     """(status, message) of the FMU's messages in the host's stderr."""
     return [(int(match["status"]), match["text"]) for match in map(HOST_MESSAGE.match, result.stderr.splitlines())
             if match]
+
+
+def host_early_return(result: subprocess.CompletedProcess) -> Optional[Tuple[float, float, bool]]:
+    """(communication point, lastSuccessfulTime, terminateSimulation) of the step that returned early
+    and stopped the FMI 3.0 host, or None if none did."""
+    match = HOST_EARLY_RETURN.search(result.stderr)
+    return None if match is None else (float(match["time"]), float(match["last"]), match["terminate"] == "1")
 
 
 def host_stop(result: subprocess.CompletedProcess) -> Tuple[float, int]:

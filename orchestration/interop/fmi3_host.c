@@ -14,6 +14,10 @@
  * A step that does not return fmi3OK (an FMU that discards a step whose state left its range, or fails)
  * ends the host: it prints "stopped: fmi3DoStep(T, H) returned status S" on stderr, after the rows of
  * the steps before.
+ * With FLEXARM_HOST_EARLY_RETURN=1 in the environment the FMU is instantiated with earlyReturnAllowed;
+ * a step that returns early (the plant stopping where the arm diverges) ends the host too, after the
+ * row at the time it returned at: "stopped: fmi3DoStep(T, H) returned early at L (terminateSimulation
+ * = B)" on stderr, L being lastSuccessfulTime.
  * Exit status: 0 on success, 1 on another failed call, 2 on bad usage, 3 when a step stopped the host.
  */
 #include <dlfcn.h>
@@ -124,8 +128,10 @@ int main(int argc, char **argv) {
     fmi3ResetTYPE *reset = symbol(library, "fmi3Reset");
     fmi3TerminateTYPE *terminate = symbol(library, "fmi3Terminate");
 
-    fmi3Instance c = instantiate("host", settings.token, resources, fmi3False, fmi3True, fmi3False, fmi3False, NULL,
-                                 0, NULL, log_message, NULL);
+    const char *early_setting = getenv("FLEXARM_HOST_EARLY_RETURN");
+    const fmi3Boolean early_return_allowed = early_setting && strcmp(early_setting, "1") == 0;
+    fmi3Instance c = instantiate("host", settings.token, resources, fmi3False, fmi3True, fmi3False,
+                                 early_return_allowed, NULL, 0, NULL, log_message, NULL);
     if (!c) {
         fprintf(stderr, "fmi3InstantiateCoSimulation failed\n");
         return 1;
@@ -147,7 +153,8 @@ int main(int argc, char **argv) {
                 return 1;
             }
         }
-        for (int k = 0; k <= settings.n_steps; k++) {
+        int returned_early = 0;
+        for (int k = 0; k <= settings.n_steps && !returned_early; k++) {
             double time = start + k * step;
             if (k > 0) {
                 for (size_t i = 0; i < inputs.n; i++)
@@ -160,6 +167,12 @@ int main(int argc, char **argv) {
                             step, (int)status);
                     return 3;
                 }
+                if (early) {
+                    fprintf(stderr, "stopped: fmi3DoStep(%.17g, %.17g) returned early at %.17g (terminateSimulation = %d)\n",
+                            start + (k - 1) * step, step, last, (int)stop);
+                    time = last;
+                    returned_early = 1;
+                }
             }
             printf("%d,%.17g", run, time);
             for (size_t i = 0; i < outputs.n; i++) {
@@ -167,6 +180,11 @@ int main(int argc, char **argv) {
                 printf(",%.17g", values[outputs.position[i]]);
             }
             printf("\n");
+        }
+        if (returned_early) {
+            CHECK(terminate(c));
+            free_instance(c);
+            return 3;
         }
         CHECK(terminate(c));
     }

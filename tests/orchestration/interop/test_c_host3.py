@@ -16,6 +16,7 @@ from flexarm.orchestration.interop.c_host import (
     HOST_STOPPED,
     compile_c_host,
     compile_c_host3,
+    host_early_return,
     host_log,
     host_rows,
     host_stop,
@@ -41,7 +42,7 @@ def _unzipped(fmu: Path, folder: Path) -> Path:
     return folder
 
 
-def _host_run(host, fmu, tmp_path, inputs, rejected=(), n_steps=N_STEPS):
+def _host_run(host, fmu, tmp_path, inputs, rejected=(), n_steps=N_STEPS, early_return=False):
     """The host's run of `fmu` (its default step), inputs and rejected by element name; the
     description used, the process and its rows."""
     md = read_description("plant", fmu)
@@ -50,7 +51,7 @@ def _host_run(host, fmu, tmp_path, inputs, rejected=(), n_steps=N_STEPS):
     step = float(md.defaultExperiment.stepSize)
     result = run_c_host(host, _unzipped(fmu, tmp_path / f"{Path(fmu).stem}_{md.fmiVersion}"), md, 0.0, step,
                         n_steps, RUNS, [(vr[name], value) for name, value in inputs.items()], outputs,
-                        [(vr[name], value) for name, value in rejected], timeout=120)
+                        [(vr[name], value) for name, value in rejected], timeout=120, early_return=early_return)
     return md, result, host_rows(result)
 
 
@@ -111,3 +112,22 @@ def test_fmi3_plant_discard_stops_the_c_host_with_its_reason(c_hosts, fmu3_dir, 
     assert status == 2 and 0.0 < time < 2.0
     assert rows[-1, 1] == pytest.approx(time)
     assert any(level == 2 and "exceeds divergence_ratio" in text for level, text in host_log(result)), result.stderr
+
+
+def test_fmi3_plant_early_return_stops_the_c_host_at_the_divergence_time(c_hosts, fmu3_dir, tmp_path):
+    """The same torque with earlyReturnAllowed: the plant returns early inside the step it discards
+    without it, at the time it reaches the limit, and asks to end the run; the host's last row is at
+    that time, with the deflection ratio at the limit."""
+    torque = {"tau[1]": 5e3, "tau[2]": -5e3}
+    _, discarded, _ = _host_run(c_hosts["fmi3"], fmu3_dir["FlexibleArm"], tmp_path / "discard", torque, n_steps=2000)
+    md, result, rows = _host_run(c_hosts["fmi3"], fmu3_dir["FlexibleArm"], tmp_path / "early", torque, n_steps=2000,
+                                 early_return=True)
+    assert result.returncode == HOST_STOPPED, result.stderr
+    assert host_early_return(discarded) is None
+    time, last, terminate = host_early_return(result)
+    step = float(md.defaultExperiment.stepSize)
+    assert time == host_stop(discarded)[0] and time < last < time + step and terminate
+    assert rows[-1, 1] == last and rows[-2, 1] == pytest.approx(time)
+    ratios = [2 + i for i, v in enumerate(real_outputs(md)) if v.name.startswith("deflection_ratio[")]
+    assert max(rows[-1, ratios]) == pytest.approx(1.0, rel=1e-6)        # divergence_ratio's default
+    assert max(rows[-2, ratios]) < 1.0
