@@ -17,19 +17,30 @@ value Python would refuse, goes to Python as before, which checks, logs and answ
 (and the messages) of every call stay Python's, and what the loader writes is what Python reads,
 since it writes into the slave's own buffer. ``FLEXARM_NO_FAST_PATH=1`` (read when a slave is
 constructed) keeps every call on the Python path.
+
+FMU states: whenever the slave makes a snapshot (:mod:`.fmu_state`), `FastPath.describe_snapshot`
+writes into the block its parts that change without Python: the time, the whole Real buffer and the
+internal arrays the native step changes in place (named with `FastPath.use_native`), each with its
+address, length and offset in the snapshot. The loader then keeps the states of a slave with a native
+step in C, as copies of one Python snapshot per generation with the parts copied in, and restores
+them by copying the parts back, calling the native ``restored(context)`` for what Python's restore
+does to the native context (the loader's header comment is the contract).
 """
 import ctypes
 import math
 import os
 from pathlib import Path
-from typing import Collection, Optional, Sequence, Tuple, Type
+from typing import Collection, Mapping, Optional, Sequence, Tuple, Type
 
+import numpy as np
+
+from .fmu_state import StateLayout
 from .lifecycle import TIME_ATOL, TIME_RTOL
 from .storage import RealStorage
 from .variables import ScalarVariableSpec
 
 #: Version of the block's layout; the loader refuses a block of another version or size.
-SHARED_VERSION = 1
+SHARED_VERSION = 2
 #: Roles of a value reference: not served by the loader, read from the buffer, an input (read and
 #: set), an output the native refresh function computes before it is read.
 ROLE_NONE, ROLE_READ, ROLE_INPUT, ROLE_COMPUTED = 0, 1, 2, 3
@@ -82,7 +93,17 @@ class SharedBlock(ctypes.Structure):
         ("step_context", ctypes.c_void_p),
         ("refresh", ctypes.c_void_p),
         ("refresh_context", ctypes.c_void_p),
+        ("n_parts", ctypes.c_size_t),
+        ("parts", ctypes.c_void_p),
+        ("restored", ctypes.c_void_p),
+        ("restored_context", ctypes.c_void_p),
     ]
+
+
+class StatePart(ctypes.Structure):
+    """``flexarm_state_part`` of the loader: a part of a snapshot that changes without Python."""
+
+    _fields_ = [("address", ctypes.c_void_p), ("size", ctypes.c_size_t), ("offset", ctypes.c_size_t)]
 
 
 def loader_path(resources: str, model: str, platform: str = "linux64") -> Path:
@@ -99,6 +120,8 @@ class FastPath:
         self.attached = False
         self.published = False
         self._computed: Collection[str] = ()
+        self._changed: Mapping[str, np.ndarray] = {}
+        self._parts: Optional[ctypes.Array] = None
         self._tables: Tuple[ctypes.Array, ...] = ()
         self._scalars: Sequence[ScalarVariableSpec] = ()
 
@@ -150,14 +173,35 @@ class FastPath:
         self._mark_computed()
 
     def use_native(self, step: Optional[NativeFunction], refresh: Optional[NativeFunction] = None,
-                   computed: Collection[str] = ()) -> None:
-        """Name the slave's native step and refresh functions (None: none), and the getter outputs
-        (base names) `refresh` computes. The caller keeps the contexts alive while they are named."""
+                   computed: Collection[str] = (), restored: Optional[NativeFunction] = None,
+                   changed: Mapping[str, np.ndarray] = {}) -> None:
+        """Name the slave's native step and refresh functions (None: none), the getter outputs (base
+        names) `refresh` computes, the native function the loader calls after restoring a state
+        (None: none) and the arrays of the internal state (by their names there) the step changes in
+        place. The caller keeps the contexts alive while they are named."""
         block = self.block
         block.step, block.step_context = step if step is not None else (None, None)
         block.refresh, block.refresh_context = refresh if refresh is not None else (None, None)
+        block.restored, block.restored_context = restored if restored is not None else (None, None)
         self._computed = tuple(computed) if refresh is not None else ()
+        self._changed = dict(changed) if step is not None else {}
         self._mark_computed()
+
+    def describe_snapshot(self, snapshot: bytes, layout: StateLayout, storage: RealStorage,
+                          internal: Mapping[str, np.ndarray]) -> None:
+        """Write into the block the parts of `snapshot` (made by `layout` from `storage` and the internal
+        state `internal`) that change without Python; none (the loader leaves the states to Python)
+        when an array named with `use_native` is not the one in `internal` as a float64 C array."""
+        time_at, reals_at, arrays = layout.positions(snapshot)
+        parts = [(self.time_address, 8, time_at), (int(storage.values.ctypes.data), storage.values.nbytes, reals_at)]
+        for name, array in self._changed.items():
+            if (internal.get(name) is not array or name not in arrays or array.dtype != np.float64
+                    or not array.flags.c_contiguous):
+                parts = []
+                break
+            parts.append((int(array.ctypes.data), array.nbytes, arrays[name]))
+        self._parts = (StatePart * len(parts))(*parts)
+        self.block.parts, self.block.n_parts = ctypes.addressof(self._parts), len(parts)
 
     def _mark_computed(self) -> None:
         if not self.published:

@@ -35,7 +35,7 @@ import hashlib
 import math
 import struct
 import zlib
-from typing import Any, Dict, List, Mapping, NamedTuple, Optional, Sequence, Set, Tuple
+from typing import Any, Dict, Iterator, List, Mapping, NamedTuple, Optional, Sequence, Set, Tuple
 
 import numpy as np
 
@@ -50,6 +50,8 @@ FORMAT_VERSION = 2
 PREFIX = struct.Struct("<8sII")
 HEADER_REST = struct.Struct("<Q16sBBdddHIIII")
 HEADER_SIZE = PREFIX.size + HEADER_REST.size
+#: Where the time lies in a snapshot: after the length, the layout digest and two one-byte fields.
+TIME_AT = PREFIX.size + struct.calcsize("<Q16sBB")
 #: Header of one array of the internal state: length of its name, number of its dimensions.
 ENTRY = struct.Struct("<HB")
 _INT64 = struct.Struct("<q")
@@ -112,6 +114,14 @@ class StateLayout:
             0.0 if stop_time is None else stop_time, len(self._model_bytes), reals.size, self.n_others,
             len(warnings), len(internal))
         return b"".join([PREFIX.pack(MAGIC, FORMAT_VERSION, zlib.crc32(body, zlib.crc32(header))), header, body])
+
+    def positions(self, data: bytes) -> Tuple[int, int, Dict[str, int]]:
+        """Where in snapshot `data` (of `encode`) the time, the Real values and the data of each internal
+        array lie (byte offsets): what the FMU's loader copies in and out (:mod:`.fast_path`)."""
+        *_, warned_length, n_entries = HEADER_REST.unpack_from(data, PREFIX.size)
+        reals_at = HEADER_SIZE + len(self._model_bytes)
+        entries_at = reals_at + 8 * self.n_reals + self._others_format.size + warned_length
+        return TIME_AT, reals_at, {name: at for name, _, at in _entries(data, entries_at, n_entries)}
 
     # ---------------------------------------------------------------------------------- reading
     def decode(self, data: bytes, function: str = "fmi2SetFMUstate") -> Snapshot:
@@ -179,9 +189,8 @@ def _encode_entry(name: str, value: Any) -> bytes:
                      name_bytes, array.tobytes()])
 
 
-def _decode_entries(data: bytes, position: int, count: int) -> Dict[str, np.ndarray]:
-    """The `count` arrays of the internal state from `position` on, which must end the data."""
-    entries = {}
+def _entries(data: bytes, position: int, count: int) -> Iterator[Tuple[str, Tuple[int, ...], int]]:
+    """The `count` arrays of the internal state from `position` on: name, shape and where the data lie."""
     for _ in range(count):
         name_length, ndim = ENTRY.unpack_from(data, position)
         position += ENTRY.size
@@ -189,11 +198,20 @@ def _decode_entries(data: bytes, position: int, count: int) -> Dict[str, np.ndar
         position += 8 * ndim
         name = data[position:position + name_length].decode("utf-8")
         position += name_length
+        yield name, shape, position
+        position += 8 * math.prod(shape)
+
+
+def _decode_entries(data: bytes, position: int, count: int) -> Dict[str, np.ndarray]:
+    """The `count` arrays of the internal state from `position` on, which must end the data."""
+    entries = {}
+    end = position
+    for name, shape, at in _entries(data, position, count):
         size = math.prod(shape)
-        if position + 8 * size > len(data):
+        if at + 8 * size > len(data):
             raise ValueError(f"{name} reaches past the end")
-        entries[name] = np.frombuffer(data, dtype="<f8", count=size, offset=position).reshape(shape).copy()
-        position += 8 * size
-    if position != len(data):
-        raise ValueError(f"{len(data) - position} bytes after the last part")
+        entries[name] = np.frombuffer(data, dtype="<f8", count=size, offset=at).reshape(shape).copy()
+        end = at + 8 * size
+    if end != len(data):
+        raise ValueError(f"{len(data) - end} bytes after the last part")
     return entries

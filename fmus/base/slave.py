@@ -18,7 +18,7 @@ points raise it.
 instance, so every variable is back at its start value.
 """
 from abc import abstractmethod
-from typing import Any, Callable, Dict, List, NoReturn, Optional, Sequence, Set, Tuple, TypeVar, Union
+from typing import Any, Callable, Dict, List, Mapping, NoReturn, Optional, Sequence, Set, Tuple, TypeVar, Union
 from xml.etree.ElementTree import Element
 
 import numpy as np
@@ -203,12 +203,16 @@ class FlexarmSlave(Fmi2Slave):
         return b"".join([self._storage.values[self._parameter_slots].tobytes(), *others])
 
     def use_native(self, step: Optional[NativeFunction], refresh: Optional[NativeFunction] = None,
-                   computed: Sequence[str] = ()) -> None:
+                   computed: Sequence[str] = (), restored: Optional[NativeFunction] = None,
+                   changed: Mapping[str, np.ndarray] = {}) -> None:
         """Let the loader take steps with the C function `step` and compute the getter outputs
         `computed` with `refresh` (see :mod:`.fast_path`; None: Python does). `step` must do
-        exactly what `advance` does when it returns 0 and change nothing otherwise; the caller
-        keeps both contexts alive until it names others."""
-        self._fast.use_native(step, refresh, computed)
+        exactly what `advance` does when it returns 0 and change nothing otherwise, and change
+        nothing outside the buffer but the arrays `changed` of `internal_state` (by name), which
+        it changes in place; `restored`, called when the loader restored a state, does to the
+        native context what `restore_internal_state` does. The caller keeps the contexts alive
+        until it names others."""
+        self._fast.use_native(step, refresh, computed, restored, changed)
 
     # ------------------------------------------------------------------ subclass hooks
     def on_initialize(self) -> None:
@@ -332,10 +336,12 @@ class FlexarmSlave(Fmi2Slave):
 
     def _get_fmu_state(self) -> bytes:
         """fmi2GetFMUstate: a complete snapshot, already in its serialized form."""
-        layout = self._layout()
-        return layout.encode(self.state, self.time, self.start_time, self.stop_time, self._storage.values,
-                             [getattr(self, name) for name, *_ in layout.others], self._warned,
-                             self.internal_state())
+        layout, internal = self._layout(), self.internal_state()
+        snapshot = layout.encode(self.state, self.time, self.start_time, self.stop_time, self._storage.values,
+                                 [getattr(self, name) for name, *_ in layout.others], self._warned, internal)
+        if self._fast.attached:
+            self._fast.describe_snapshot(snapshot, layout, self._storage, internal)
+        return snapshot
 
     def _set_fmu_state(self, state: bytes) -> None:
         """fmi2SetFMUstate: restore a snapshot of `_get_fmu_state` (of this or another instance of the

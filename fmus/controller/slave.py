@@ -122,7 +122,7 @@ class _NNControllerSlave(FlexarmSlave):
             self.use_native(None)
         else:
             step, refresh = self.native.native_functions()
-            self.use_native(step, refresh, computed=COMPUTED)
+            self.use_native(step, refresh, computed=COMPUTED, changed=dict(weights=self.native.weights))
 
     def on_initialize(self) -> None:
         self._use_law(None)  # built afresh: on_initialize runs again when parameters change

@@ -41,6 +41,32 @@
  * (fmi2Reset, fmi2FreeInstance, an fmi2Fatal). A C host without Python runs the same way: the block
  * is plain memory. FLEXARM_NO_FAST_PATH=1 keeps every call on the Python path (the slave does not
  * attach).
+ *
+ * FMU states. Every fmi2FMUstate this library hands out is its own `State`: either a state of the
+ * inner binary (Python's bytes object, as pythonfmu makes it) or a snapshot in the serialized format
+ * of fmus/base/fmu_state.py held in C. The contract:
+ *
+ *  - generations: an instance's generation changes (to a number no instance had before) at every call
+ *    Python answers but fmi2GetFMUstate, fmi2FreeFMUstate and the serialization functions (which
+ *    change nothing); only Python changes what
+ *    a snapshot holds beyond its parts (the FMI state, Integer and Boolean values, warnings given,
+ *    start and stop time, internal arrays no native step changes, Python's own objects), so within a
+ *    generation a snapshot differs from another only in its parts;
+ *  - parts: each time Python makes a snapshot of a slave that is attached, it writes into the block
+ *    the parts of it that change without Python (time, the Real buffer, the arrays the native step
+ *    changes in place): address, length and offset in the snapshot (fmu_state.py, fast_path.py);
+ *  - fmi2GetFMUstate in Step Mode with a native step: once per generation the library takes Python's
+ *    snapshot (through the inner binary's fmi2GetFMUstate and fmi2SerializeFMUstate) and copies the
+ *    parts table; a state is then a copy of that snapshot with the parts copied in from memory, which
+ *    is exactly the snapshot Python would make (its CRC-32 is written when it leaves this library);
+ *  - fmi2SetFMUstate of such a state, of the same instance and the current generation: the parts are
+ *    copied back and `restored` is called; any other state goes to Python: a C snapshot through the
+ *    inner binary's fmi2DeSerializeFMUstate and fmi2SetFMUstate, which checks it (a state of another
+ *    instance of the same model restores as before, a state of another model is refused as before);
+ *  - serialization gives and takes the bytes of fmu_state.py: a C state serializes to the bytes Python
+ *    would give, fmi2DeSerializeFMUstate goes to Python; fmi2FreeFMUstate frees either kind.
+ *
+ * With FLEXARM_NO_FAST_PATH=1 (no block) every State holds Python's state.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -83,17 +109,6 @@
     X(fmi2SetString,                                                                                    \
       (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]),           \
       (inst->inner, vr, nvr, value))                                                                    \
-    X(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *state), (inst->inner, state))                    \
-    X(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate state), (inst->inner, state))                     \
-    X(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *state), (inst->inner, state))                   \
-    X(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate state, size_t *size),                  \
-      (inst->inner, state, size))                                                                       \
-    X(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate state, fmi2Byte serializedState[],          \
-                              size_t size),                                                             \
-      (inst->inner, state, serializedState, size))                                                      \
-    X(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte serializedState[], size_t size,         \
-                                fmi2FMUstate *state),                                                   \
-      (inst->inner, serializedState, size, state))                                                      \
     X(fmi2GetDirectionalDerivative,                                                                     \
       (fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,                       \
        const fmi2ValueReference vKnown_ref[], size_t nKnown, const fmi2Real dvKnown[],                  \
@@ -115,7 +130,7 @@
     X(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind s, fmi2String *value),                \
       (inst->inner, s, value))
 
-/* ---- the functions the fast path serves, or that start a new Python instance ------------------------- */
+/* ---- the functions the fast path serves or that start a new Python instance, and the FMU states ----- */
 #define FMI2_SERVED(X)                                                                                   \
     X(fmi2Reset, (fmi2Component c), (inst->inner))                                                      \
     X(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]),      \
@@ -124,7 +139,18 @@
       (inst->inner, vr, nvr, value))                                                                    \
     X(fmi2DoStep, (fmi2Component c, fmi2Real currentCommunicationPoint,                                 \
                    fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint),        \
-      (inst->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint))
+      (inst->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint)) \
+    X(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *state), (inst->inner, state))                    \
+    X(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate state), (inst->inner, state))                     \
+    X(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *state), (inst->inner, state))                   \
+    X(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate state, size_t *size),                  \
+      (inst->inner, state, size))                                                                       \
+    X(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate state, fmi2Byte serializedState[],          \
+                              size_t size),                                                             \
+      (inst->inner, state, serializedState, size))                                                      \
+    X(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte serializedState[], size_t size,         \
+                                fmi2FMUstate *state),                                                   \
+      (inst->inner, serializedState, size, state))
 
 #define INNER_LIBRARY "pythonfmu-export.so"
 
@@ -165,7 +191,20 @@ typedef struct {
     fmi2CallbackFunctions callbacks; /* handed to the inner binary, which keeps the pointer */
     flexarm_log_filter log_filter;      /* the host's logging choice */
     int error_logged; /* the slave logged an fmi2Error during the current call */
+    unsigned long long generation;   /* changes at each call Python answers (see the header comment) */
+    unsigned long long snapshot_generation; /* the generation of `snapshot` (0: none) */
+    unsigned char *snapshot;         /* Python's snapshot of that generation, serialized */
+    size_t snapshot_size;
+    flexarm_state_part *parts;       /* its parts (copied from the block); n_parts 0: states stay Python's */
+    size_t n_parts;
+    unsigned long long served_states[2]; /* calls the loader answered itself: fmi2GetFMUstate, fmi2SetFMUstate */
 } Instance;
+
+/* A new generation: a number no instance of this library had before. */
+static unsigned long long next_generation(void) {
+    static unsigned long long last = 0;
+    return __atomic_add_fetch(&last, 1, __ATOMIC_RELAXED);
+}
 
 /* Sends an already formatted message to the host, if it has a logger. */
 static void host_log(const fmi2CallbackFunctions *host, fmi2String name, fmi2Status status, fmi2String category,
@@ -257,6 +296,161 @@ static int serve_do_step(flexarm_shared *s, double t, double h) {
     return 1;
 }
 
+/* ---- FMU states (see the header comment) --------------------------------------------------------- */
+#define STATE_MAGIC 0x4554415453584c46ULL /* "FLXSTATE" */
+/* Where the CRC-32 of a snapshot lies (fmu_state.py PREFIX: magic, format version, CRC-32 of the rest). */
+#define SNAPSHOT_CRC_AT 12
+#define SNAPSHOT_CRC_FROM 16
+
+typedef struct {
+    uint64_t magic;               /* STATE_MAGIC while the state exists */
+    const Instance *owner;        /* the instance a C snapshot was taken of */
+    unsigned long long generation; /* the owner's generation then */
+    fmi2FMUstate python;          /* Python's state (the inner binary's), or NULL */
+    unsigned char *bytes;         /* a C snapshot in the serialized format, or NULL */
+    size_t size;
+    int checksum_written;         /* the CRC-32 in `bytes` is that of its contents */
+} State;
+
+/* The State behind a handle a host passed; NULL (and an fmi2Error logged) if it is none of this library's. */
+static State *as_state(Instance *inst, fmi2FMUstate handle, const char *function) {
+    State *state = (State *)handle;
+    if (state && state->magic == STATE_MAGIC) return state;
+    char text[160];
+    snprintf(text, sizeof text, "%s: the FMU state %p is not one of this FMU's", function, handle);
+    host_log(&inst->host, "flexarm_loader", fmi2Error, "logStatusError", text);
+    return NULL;
+}
+
+static uint32_t crc_table[256];
+static pthread_once_t crc_once = PTHREAD_ONCE_INIT;
+
+static void fill_crc_table(void) {
+    for (uint32_t n = 0; n < 256; n++) {
+        uint32_t c = n;
+        for (int k = 0; k < 8; k++) c = (c & 1) ? 0xEDB88320u ^ (c >> 1) : c >> 1;
+        crc_table[n] = c;
+    }
+}
+
+/* CRC-32 (ISO-HDLC, zlib's crc32) of `size` bytes. */
+static uint32_t crc32_of(const unsigned char *data, size_t size) {
+    pthread_once(&crc_once, fill_crc_table);
+    uint32_t c = 0xFFFFFFFFu;
+    for (size_t i = 0; i < size; i++) c = crc_table[(c ^ data[i]) & 0xFF] ^ (c >> 8);
+    return c ^ 0xFFFFFFFFu;
+}
+
+/* The snapshot's bytes with its CRC-32 (little-endian) written, as Python would give them. */
+static const unsigned char *snapshot_bytes(State *state) {
+    if (!state->checksum_written) {
+        const uint32_t crc = crc32_of(state->bytes + SNAPSHOT_CRC_FROM, state->size - SNAPSHOT_CRC_FROM);
+        for (int k = 0; k < 4; k++) state->bytes[SNAPSHOT_CRC_AT + k] = (unsigned char)(crc >> (8 * k));
+        state->checksum_written = 1;
+    }
+    return state->bytes;
+}
+
+/* What a State holds goes (a Python state freed through the inner binary); the State stays. */
+static fmi2Status clear_state(Instance *inst, State *state) {
+    fmi2Status status = fmi2OK;
+    if (state->python) status = settle(inst, inner.fmi2FreeFMUstate(inst->inner, &state->python));
+    state->python = NULL;
+    free(state->bytes);
+    state->bytes = NULL;
+    state->size = 0;
+    return status;
+}
+
+/* Python's snapshot of the current generation and its parts, taken through the inner binary; 1 if the
+ * loader can keep this generation's states (a snapshot whose parts all lie inside it). */
+static int take_snapshot(Instance *inst) {
+    const flexarm_shared *s = inst->shared;
+    fmi2FMUstate python = NULL;
+    size_t size = 0;
+    unsigned char *bytes = NULL;
+    inst->error_logged = 0;
+    int ok = settle(inst, inner.fmi2GetFMUstate(inst->inner, &python)) == fmi2OK && python &&
+             settle(inst, inner.fmi2SerializedFMUstateSize(inst->inner, python, &size)) == fmi2OK &&
+             size > SNAPSHOT_CRC_FROM && (bytes = malloc(size)) != NULL &&
+             settle(inst, inner.fmi2SerializeFMUstate(inst->inner, python, (fmi2Byte *)bytes, size)) == fmi2OK &&
+             inst->shared == s && s->n_parts > 0;
+    if (python && inst->shared == s) inner.fmi2FreeFMUstate(inst->inner, &python);
+    flexarm_state_part *parts = ok ? malloc(s->n_parts * sizeof *parts) : NULL;
+    if (parts) {
+        memcpy(parts, s->parts, s->n_parts * sizeof *parts);
+        for (size_t k = 0; k < s->n_parts; k++)
+            ok &= parts[k].address != NULL && parts[k].offset >= SNAPSHOT_CRC_FROM && parts[k].offset <= size &&
+                  parts[k].size <= size - parts[k].offset;
+    }
+    ok &= parts != NULL;
+    free(inst->snapshot);
+    free(inst->parts);
+    inst->snapshot = ok ? bytes : NULL;
+    inst->parts = ok ? parts : NULL;
+    inst->snapshot_size = ok ? size : 0;
+    inst->n_parts = ok ? s->n_parts : 0;
+    inst->snapshot_generation = inst->generation;
+    if (!ok) {
+        free(bytes);
+        free(parts);
+    }
+    return ok;
+}
+
+/* The status of a call that made Python's state in *handle; when it failed, or made none, the State
+ * goes and *handle is NULL. */
+static fmi2Status keep_state(fmi2FMUstate *handle, fmi2Status status) {
+    State *state = (State *)*handle;
+    if (status < fmi2Error && state->python) return status;
+    state->magic = 0;
+    free(state);
+    *handle = NULL;
+    return status < fmi2Error ? fmi2Error : status;
+}
+
+/* fmi2GetFMUstate in C: `state` becomes a copy of this generation's snapshot with the parts as they are
+ * now; 0 (nothing changed) when the loader does not keep this instance's states. */
+static int serve_get_state(Instance *inst, State *state) {
+    const flexarm_shared *s = inst->shared;
+    if (!s || !s->stepping || !s->step) return 0;
+    if (inst->snapshot_generation != inst->generation && !take_snapshot(inst)) return 0;
+    if (!inst->n_parts) return 0;
+    unsigned char *bytes = malloc(inst->snapshot_size);
+    if (!bytes) return 0;
+    memcpy(bytes, inst->snapshot, inst->snapshot_size);
+    for (size_t k = 0; k < inst->n_parts; k++)
+        memcpy(bytes + inst->parts[k].offset, inst->parts[k].address, inst->parts[k].size);
+    state->owner = inst;
+    state->generation = inst->generation;
+    state->bytes = bytes;
+    state->size = inst->snapshot_size;
+    state->checksum_written = 0;
+    return 1;
+}
+
+/* fmi2SetFMUstate in C: a C snapshot of this instance and generation has its parts copied back; 0
+ * (nothing changed) for any other state. */
+static int serve_set_state(Instance *inst, const State *state) {
+    const flexarm_shared *s = inst->shared;
+    if (!s || !s->stepping || !state->bytes || state->owner != inst || state->generation != inst->generation ||
+        inst->snapshot_generation != inst->generation || state->size != inst->snapshot_size)
+        return 0;
+    for (size_t k = 0; k < inst->n_parts; k++)
+        memcpy(inst->parts[k].address, state->bytes + inst->parts[k].offset, inst->parts[k].size);
+    if (s->restored) s->restored(s->restored_context);
+    return 1;
+}
+
+/* How many fmi2GetFMUstate and fmi2SetFMUstate calls of instance `c` the loader answered itself (for
+ * the tests); 0 for a NULL instance. */
+FMI2_EXPORT int flexarm_loader_served_states(fmi2Component c, unsigned long long counts[2]) {
+    const Instance *inst = (const Instance *)c;
+    if (!inst || !counts) return 0;
+    memcpy(counts, inst->served_states, sizeof inst->served_states);
+    return 1;
+}
+
 /* ---- locating and loading Python and the inner binary -------------------------------------------- */
 
 /* Decodes a file URI (file:///a%20b, file:/a) into a newly allocated path. */
@@ -334,6 +528,7 @@ FMI2_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     inst->callbacks.logger = relay_logger;
     inst->callbacks.componentEnvironment = inst;
     inst->log_filter.logging_on = loggingOn;
+    inst->generation = next_generation();
     constructing = inst;
     inst->inner = inner.fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &inst->callbacks,
                                         visible, fmi2True);
@@ -351,6 +546,8 @@ FMI2_EXPORT void fmi2FreeInstance(fmi2Component c) {
     inst->shared = NULL;
     inner.fmi2FreeInstance(inst->inner);
     flexarm_log_filter_clear(&inst->log_filter);
+    free(inst->snapshot);
+    free(inst->parts);
     free(inst);
 }
 
@@ -366,6 +563,7 @@ FMI2_EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingO
 #define FORWARD(name, args)                   \
     do {                                      \
         inst->error_logged = 0;               \
+        inst->generation = next_generation(); \
         return settle(inst, inner.name args); \
     } while (0)
 
@@ -383,6 +581,7 @@ FMI2_EXPORT fmi2Status fmi2Reset(fmi2Component c) {
     if (!inst) return fmi2Error;
     inst->shared = NULL;
     inst->error_logged = 0;
+    inst->generation = next_generation();
     constructing = inst;
     const fmi2Status status = settle(inst, inner.fmi2Reset(inst->inner));
     constructing = NULL;
@@ -420,4 +619,112 @@ FMI2_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunication
     }
     FORWARD(fmi2DoStep, (inst->inner, currentCommunicationPoint, communicationStepSize,
                          noSetFMUStatePriorToCurrentPoint));
+}
+
+FMI2_EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *handle) {
+    Instance *inst = (Instance *)c;
+    if (!inst || !handle) return fmi2Error;
+    /* FMI 2.0: a state given in *handle (one of this library's) is updated in place */
+    State *state = *handle ? as_state(inst, *handle, "fmi2GetFMUstate") : calloc(1, sizeof(State));
+    if (!state) return fmi2Error;
+    fmi2Status status = clear_state(inst, state);
+    state->magic = STATE_MAGIC;
+    *handle = state;
+    if (status < fmi2Error && serve_get_state(inst, state)) {
+        inst->served_states[0]++;
+        return status;
+    }
+    inst->error_logged = 0;
+    const fmi2Status got = settle(inst, inner.fmi2GetFMUstate(inst->inner, &state->python));
+    return keep_state(handle, got > status ? got : status);
+}
+
+FMI2_EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate handle) {
+    Instance *inst = (Instance *)c;
+    if (!inst) return fmi2Error;
+    State *state = as_state(inst, handle, "fmi2SetFMUstate");
+    if (!state) return fmi2Error;
+    if (serve_set_state(inst, state)) {
+        inst->served_states[1]++;
+        return fmi2OK;
+    }
+    if (state->python) FORWARD(fmi2SetFMUstate, (inst->inner, state->python));
+    if (!state->bytes) return fmi2Error;
+    /* a C snapshot Python restores: deserialized by the inner binary, set and freed */
+    const unsigned char *bytes = snapshot_bytes(state);
+    fmi2FMUstate python = NULL;
+    inst->error_logged = 0;
+    inst->generation = next_generation();
+    fmi2Status status = settle(inst, inner.fmi2DeSerializeFMUstate(inst->inner, (const fmi2Byte *)bytes,
+                                                                      state->size, &python));
+    if (status < fmi2Error) {
+        const fmi2Status set = settle(inst, inner.fmi2SetFMUstate(inst->inner, python));
+        if (set > status) status = set;
+    }
+    if (python && status != fmi2Fatal) inner.fmi2FreeFMUstate(inst->inner, &python);
+    return status;
+}
+
+FMI2_EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *handle) {
+    Instance *inst = (Instance *)c;
+    if (!inst || !handle) return fmi2Error;
+    if (!*handle) return fmi2OK;
+    State *state = as_state(inst, *handle, "fmi2FreeFMUstate");
+    if (!state) return fmi2Error;
+    inst->error_logged = 0;
+    const fmi2Status status = clear_state(inst, state);
+    state->magic = 0;
+    free(state);
+    *handle = NULL;
+    return status;
+}
+
+FMI2_EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate handle, size_t *size) {
+    Instance *inst = (Instance *)c;
+    if (!inst || !size) return fmi2Error;
+    State *state = as_state(inst, handle, "fmi2SerializedFMUstateSize");
+    if (!state) return fmi2Error;
+    if (state->bytes) {
+        *size = state->size;
+        return fmi2OK;
+    }
+    inst->error_logged = 0;
+    return settle(inst, inner.fmi2SerializedFMUstateSize(inst->inner, state->python, size));
+}
+
+FMI2_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate handle, fmi2Byte serializedState[],
+                                             size_t size) {
+    Instance *inst = (Instance *)c;
+    if (!inst) return fmi2Error;
+    State *state = as_state(inst, handle, "fmi2SerializeFMUstate");
+    if (!state) return fmi2Error;
+    if (state->bytes) {
+        if (!serializedState || size < state->size) {
+            char text[160];
+            snprintf(text, sizeof text, "fmi2SerializeFMUstate: size = %zu bytes given for a state of %zu bytes",
+                     size, state->size);
+            host_log(&inst->host, "flexarm_loader", fmi2Error, "logStatusError", text);
+            return fmi2Error;
+        }
+        memcpy(serializedState, snapshot_bytes(state), state->size);
+        return fmi2OK;
+    }
+    inst->error_logged = 0;
+    return settle(inst, inner.fmi2SerializeFMUstate(inst->inner, state->python, serializedState, size));
+}
+
+/* Deserialized by Python, which checks the bytes when the state is set (fmu_state.py). */
+FMI2_EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                               fmi2FMUstate *handle) {
+    Instance *inst = (Instance *)c;
+    if (!inst || !handle) return fmi2Error;
+    State *state = *handle ? as_state(inst, *handle, "fmi2DeSerializeFMUstate") : calloc(1, sizeof(State));
+    if (!state) return fmi2Error;
+    const fmi2Status cleared = clear_state(inst, state);
+    state->magic = STATE_MAGIC;
+    *handle = state;
+    inst->error_logged = 0;
+    const fmi2Status status = settle(inst, inner.fmi2DeSerializeFMUstate(inst->inner, serializedState, size,
+                                                                         &state->python));
+    return keep_state(handle, status > cleared ? status : cleared);
 }

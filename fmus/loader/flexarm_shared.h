@@ -1,8 +1,8 @@
 /*
  * flexarm_shared.h - the block a Python slave shares with its FMU's loader (fmus/base/fast_path.py,
  * SharedBlock, is the same struct; FLEXARM_SHARED_VERSION its layout's version). The FMI 2.0 loader
- * (flexarm_loader.c, whose header comment describes the fast path) serves calls from it; the FMI 3.0
- * loader (flexarm_loader3.c) writes the start time into it.
+ * (flexarm_loader.c, whose header comment describes the fast path and the FMU states it keeps) serves
+ * calls from it; the FMI 3.0 loader (flexarm_loader3.c) writes the start time into it.
  */
 #ifndef FLEXARM_SHARED_H
 #define FLEXARM_SHARED_H
@@ -10,7 +10,15 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define FLEXARM_SHARED_VERSION 1
+#define FLEXARM_SHARED_VERSION 2
+
+/* One part of an FMU state that changes without Python (the time, the Real buffer, an array a native
+ * step changes in place): where it lives, its length, and where it lies in the serialized snapshot. */
+typedef struct {
+    void *address;
+    size_t size;   /* bytes */
+    size_t offset; /* of its bytes in the snapshot */
+} flexarm_state_part;
 
 typedef struct {
     uint32_t version;             /* FLEXARM_SHARED_VERSION */
@@ -25,6 +33,13 @@ typedef struct {
     void *step_context;
     int (*refresh)(void *context); /* brings the computed outputs up to date, 0 on success */
     void *refresh_context;
+    /* the parts of the snapshot Python made last (fmu_state.py), written by Python as it makes one;
+     * 0: the loader leaves FMU states to Python */
+    size_t n_parts;
+    const flexarm_state_part *parts;
+    void (*restored)(void *context); /* after the loader restored the parts: what Python's restore does
+                                      * to the native context (e.g. forget a cached output); NULL: nothing */
+    void *restored_context;
 } flexarm_shared;
 
 #endif

@@ -124,3 +124,9 @@ class PlantStep:
     def native_functions(self) -> Tuple[NativeFunction, NativeFunction]:
         """The loader's step and refresh functions with this context (`FlexarmSlave.use_native`)."""
         return native_functions(self._lib, PREFIX, self.context)
+
+    def restored_function(self) -> NativeFunction:
+        """The function the loader calls after it restored a state, with this context (`FlexarmSlave.use_native`)."""
+        address = ctypes.cast(self._lib.flexarm_plant_restored, ctypes.c_void_p).value
+        assert address is not None
+        return address, ctypes.addressof(self.context)

@@ -120,7 +120,7 @@ class FlexibleArm(FlexarmSlave):
         else:
             self.native.resync(self._deflection_warned)
             step, refresh = self.native.native_functions()
-            self.use_native(step, refresh, computed=("energy",))
+            self.use_native(step, refresh, computed=("energy",), restored=self.native.restored_function())
         return self.model, self.integrator
 
     def _running(self) -> Tuple[ArmModel, Ros34pw2Integrator, np.ndarray]:

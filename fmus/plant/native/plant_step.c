@@ -117,6 +117,10 @@ int flexarm_plant_native_step(void *context, double h) {
     return 0;
 }
 
+/* After the FMU's loader restored a state (the buffer): the energy output is that of another state,
+ * as the slave's restore makes it (native_step.py, PlantStep.resync). */
+void flexarm_plant_restored(void *context) { ((flexarm_plant *)context)->energy_current = 0; }
+
 /* The energy output: kinetic 1/2 qdot^T M(q) qdot plus elastic 1/2 q^T K q, of the state x; 0 on success. */
 int flexarm_plant_refresh(void *context) {
     flexarm_plant *c = (flexarm_plant *)context;
