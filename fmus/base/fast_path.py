@@ -200,7 +200,7 @@ class FastPath:
                 parts = []
                 break
             parts.append((int(array.ctypes.data), array.nbytes, arrays[name]))
-        self._parts = (StatePart * len(parts))(*parts)
+        self._parts = (StatePart * len(parts))(*(StatePart(*part) for part in parts))
         self.block.parts, self.block.n_parts = ctypes.addressof(self._parts), len(parts)
 
     def _mark_computed(self) -> None:
