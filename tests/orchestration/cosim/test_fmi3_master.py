@@ -58,3 +58,16 @@ def test_an_fmi3_run_ends_at_the_time_the_plant_returns_early(fmu_dir, fmu3_dir,
         in fmi3["message"]
     assert rows3["time"][-1] == rows2["time"][-1] == fmi2["t_end"]
     np.testing.assert_allclose(rows3["plant.y[1]"], rows2["plant.y[1]"], rtol=0, atol=1e-12)
+
+
+def test_step_control_treats_an_early_return_like_a_discard(fmu_dir, fmu3_dir, tmp_path):
+    """With step control the master halves the step where the plant returns early, as where it
+    discards, down to the smallest step: both versions end diverged at the same communication point,
+    within that smallest step of the time the FMI 3.0 plant returned at."""
+    settings = dict(stop_time=0.1, master="gauss-seidel", step_tolerance=1e-3)
+    fmi2, _ = results(fmu_dir, tmp_path / "fmi2", "proposed", **settings)
+    fmi3, _ = results(fmu3_dir, tmp_path / "fmi3", "proposed", **settings)
+    assert fmi2["status"] == fmi3["status"] == "diverged"
+    assert "refused at the smallest step" in fmi3["message"]
+    returned_at = float(fmi3["message"].split("returned early at t = ")[1].split(" s")[0])
+    assert fmi3["t_end"] == fmi2["t_end"] <= returned_at < fmi2["t_end"] + 1e-4 / 2 ** 10
