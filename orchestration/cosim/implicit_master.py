@@ -56,14 +56,15 @@ from __future__ import annotations
 import ctypes
 import math
 from dataclasses import dataclass
-from typing import ClassVar, Dict, List, Optional, Sequence
+from typing import ClassVar, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 from fmpy.fmi1 import FMICallException
 
 from ..errors import COMPLETED, DIVERGED, FAILED, INTERRUPTED, ConfigurationError
 from .fmu_unit import FmuCallError
-from .interface_solver import InterfaceSolver, Predictor
+from .implicit_native import MODEL_NOT_FINITE, ROW_NOT_FINITE, S_NOT_FINITE, Failure, ImplicitSteps
+from .interface_solver import InterfaceSolver, Predictor, matvec
 from .master import (
     Outcome,
     Port,
@@ -125,6 +126,15 @@ class _Diverged(Exception):
     """A sweep or the model gave a non-finite value (the message says which)."""
 
 
+def _sensitivities_message(columns: Sequence[str], probes: Sequence[int], t: float) -> str:
+    return (f"the step sensitivities of {', '.join(columns[j] for j in probes)} "
+            f"became non-finite at t={time_label(t)} s")
+
+
+def _model_message(U: np.ndarray) -> str:
+    return f"the interface iteration left the finite numbers (U = {U.tolist()})"
+
+
 def _nominal(port: Port, position: int) -> float:
     """The nominal value of the output at row `position` of `port`'s instance (1 if not declared)."""
     vr = port.out_vr[position - port.offset]
@@ -144,11 +154,11 @@ class _Feedthrough:
         self.sources = np.array([j for _, j in inputs], int)
         self.targets = np.array([j for j in targets if port.offset <= j < port.offset + port.n_out], int)
         self.n_in, self.n_out = len(self.sources), len(self.targets)
-        in_vr = (ctypes.c_uint * self.n_in)(*[vr for vr, _ in inputs])
-        in_buf = (ctypes.c_double * self.n_in)()
+        self.in_vr = in_vr = (ctypes.c_uint * self.n_in)(*[vr for vr, _ in inputs])
+        self.in_buf = in_buf = (ctypes.c_double * self.n_in)()
         self.in_view = np.ctypeslib.as_array(in_buf) if self.n_in else np.zeros(0)
-        out_vr = (ctypes.c_uint * self.n_out)(*[port.out_vr[j - port.offset] for j in self.targets])
-        out_buf = (ctypes.c_double * self.n_out)()
+        self.out_vr = out_vr = (ctypes.c_uint * self.n_out)(*[port.out_vr[j - port.offset] for j in self.targets])
+        self.out_buf = out_buf = (ctypes.c_double * self.n_out)()
         self.out_view = np.ctypeslib.as_array(out_buf) if self.n_out else np.zeros(0)
         self.set_real, self.get_real = port.unit.bound_real_io(in_vr, in_buf, out_vr, out_buf)
 
@@ -206,6 +216,9 @@ class _ImplicitRun:
         self.sweeps = self.sensitivity_sweeps = self.follower_steps = self.refreshes = 0
         self.switching_steps = self.unconverged = 0
         self.largest_unconverged = 0.0
+        #: the steps in C (`implicit_native`, which reads this run's state), or None: this class's Python steps
+        self.native: Optional[ImplicitSteps] = None
+        self.native = ImplicitSteps.for_run(self)
 
     # -- the run -------------------------------------------------------------------------------------
     def run(self, n_steps: int, every: int, sink: RowSink, progress, stop: StopRequest) -> Outcome:
@@ -222,6 +235,20 @@ class _ImplicitRun:
         try:
             begin_point(self.ports, row, self.columns, t0)
             write(time_label(t0), row)
+            if self.native is not None:
+                # the same steps in C, from one output row to the next (a stop request is seen there)
+                while k < n_steps:
+                    done, failure = self.native.run(t0, h, k, min(every - k % every, n_steps - k))
+                    k += done
+                    if failure is not None:
+                        raise StepEnded(*self._native_end(failure, t0 + k * h, t0 + (k + 1) * h))
+                    write(time_label(t0 + k * h), row)
+                    written = k
+                    progress.update(t0 + k * h)
+                    if stop.requested and k < n_steps:
+                        return self._outcome(INTERRUPTED, t0 + k * h,
+                                             f"interrupted by the user at t={time_label(t0 + k * h)} s", k)
+                return self._outcome(COMPLETED, t0 + n_steps * h, "", n_steps)
             for k in range(n_steps):
                 t, t_next = t0 + k * h, t0 + (k + 1) * h
                 ctypes.memmove(self.prev, row, self.nbytes)
@@ -243,6 +270,11 @@ class _ImplicitRun:
 
     def take_step(self, t: float, h: float, t_next: float) -> None:
         """One communication step from t by h (to t_next); StepEnded when it ends the run."""
+        if self.native is not None:
+            failure = self.native.take_step(t, h)
+            if failure is not None:
+                raise StepEnded(*self._native_end(failure, t, t_next))
+            return
         try:
             self._step(t, h, t_next)
         except _Diverged as diverged:
@@ -251,6 +283,21 @@ class _ImplicitRun:
             raise StepEnded(*step_failure(fault, self.row, self.columns, t, t_next, True)) from None
         except FmuCallError as error:       # saving or restoring a state failed
             raise StepEnded(FAILED, str(error)) from None
+
+    def _native_end(self, failure: Failure, t: float, t_next: float) -> Tuple[str, str]:
+        """(status, message) of the C step from t to t_next ended by `failure`: those of `take_step`."""
+        if failure.reason == ROW_NOT_FINITE:
+            return DIVERGED, non_finite_message(self.row, self.columns, t_next)
+        if failure.reason == S_NOT_FINITE:
+            return DIVERGED, _sensitivities_message(self.columns, self.probes, t)
+        if failure.reason == MODEL_NOT_FINITE:
+            return DIVERGED, _model_message(failure.bad_U)
+        port = self.ports[failure.port]
+        if failure.function in ("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate"):
+            time = None if failure.function == "fmi2FreeFMUstate" else t
+            return FAILED, str(port.unit.fault(failure.function, failure.status, time))
+        fault = StepFault(port, FMICallException(failure.function, failure.status))
+        return step_failure(fault, self.row, self.columns, t, t_next, True)
 
     def _step(self, t: float, h: float, t_next: float) -> None:
         """Advance every instance from t by h to t_next with consistent interface values (module docstring)."""
@@ -361,17 +408,16 @@ class _ImplicitRun:
             self.S[:, j] = (self.view[self.probes] - self.Y_b) / increment
         ctypes.memmove(self.row, self.base_row, self.nbytes)
         if not np.all(np.isfinite(self.S)):
-            raise _Diverged(f"the step sensitivities of {', '.join(self.columns[j] for j in self.probes)} "
-                            f"became non-finite at t={time_label(t)} s")
+            raise _Diverged(_sensitivities_message(self.columns, self.probes, t))
         self.stale, self.sensitivities_due = True, False
         self.refreshes += 1
         self.solver.forget_jacobian()
 
     def _evaluate(self, U: np.ndarray) -> np.ndarray:
         """G(U) of the model: the probes at Y_b + S (U - U_b), the followers through their feedthrough."""
-        Y = self.Y_b + self.S @ (U - self.U_b)
+        Y = self.Y_b + matvec(self.S, U - self.U_b)
         if not all(map(math.isfinite, Y.tolist())):
-            raise _Diverged(f"the interface iteration left the finite numbers (U = {U.tolist()})")
+            raise _Diverged(_model_message(U))
         self.view.put(self.probes, Y)
         for evaluate in self.feedthrough:
             evaluate()
@@ -399,6 +445,8 @@ class _ImplicitRun:
         arrays: the step sensitivities and whether they are due, the followers' drift, the solver's
         and the predictor's state and the statistics. With `restore`, a caller that sets the FMUs
         back to an earlier step (a closed-loop FMU's host) steps on exactly as from there."""
+        if self.native is not None:
+            return self.native.state()
         counts = [self.sweeps, self.sensitivity_sweeps, self.follower_steps, self.refreshes,
                   self.switching_steps, self.unconverged, self.largest_unconverged, self.sensitivities_due]
         return {"S": self.S.copy(), "drift": self.drift.copy(), "counts": np.array(counts, float),
@@ -414,9 +462,13 @@ class _ImplicitRun:
         self.sensitivities_due = bool(due)
         for prefix, part in (("solver.", self.solver), ("predictor.", self.predictor)):
             part.restore({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
+        if self.native is not None:
+            self.native.load(state)
 
     # -- statistics ----------------------------------------------------------------------------------
     def _outcome(self, status: str, t_end: float, message: str, steps: int) -> Outcome:
+        if self.native is not None:     # the statistics are read from the C steps' state
+            self.restore(self.native.state())
         outcome = Outcome(status, time_label(t_end), message, steps, iteration=self._statistics(steps))
         if self.unconverged:
             outcome.warnings.append(f"implicit master: {self.unconverged} step(s) accepted without converging "

@@ -70,6 +70,40 @@ SMOOTH, JUMP = "smooth", "jump"
 Evaluate = Callable[[np.ndarray], np.ndarray]
 
 
+# -- the small operations of the solver and the master, in an order the C of the implicit master's
+# step (cosim/native/implicit_step.c) repeats exactly, so its results are the same bit for bit --------
+def dot(a: np.ndarray, b: np.ndarray) -> float:
+    """sum_i a_i b_i, summed from 0 in order."""
+    total = 0.0
+    for x, y in zip(a.tolist(), b.tolist()):
+        total += x * y
+    return total
+
+
+def matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """M v, each component summed from 0 over the columns in order."""
+    return np.array([dot(row, v) for row in M], float).reshape(M.shape[0])
+
+
+def inverse(J: np.ndarray) -> np.ndarray:
+    """J^-1 by Gauss-Jordan elimination with partial pivoting (the first largest pivot); the
+    pseudo-inverse (np.linalg.pinv) where a pivot is zero (J singular)."""
+    m = J.shape[0]
+    A = [row + [1.0 if i == j else 0.0 for j in range(m)] for i, row in enumerate(J.tolist())]
+    for c in range(m):
+        p = max(range(c, m), key=lambda i: abs(A[i][c]))
+        if A[p][c] == 0.0:
+            return np.linalg.pinv(J)
+        A[c], A[p] = A[p], A[c]
+        pivot = A[c][c]
+        A[c] = [x / pivot for x in A[c]]
+        for i in range(m):
+            if i != c:
+                f = A[i][c]
+                A[i] = [x - f * y for x, y in zip(A[i], A[c])]
+    return np.array([row[m:] for row in A], float).reshape(m, m)
+
+
 class InterfaceSolver:
     """Solves U = G(U) on the master's model of one step; keeps what carries over to the next step
     (dG/dU, which components are switching) and counts its evaluations."""
@@ -204,11 +238,11 @@ class InterfaceSolver:
         if self._inverses_of != self.jacobians:
             self._inverses, self._inverses_of = {}, self.jacobians
         key = smooth.tobytes()
-        inverse = self._inverses.get(key)
-        if inverse is None:
+        kept = self._inverses.get(key)
+        if kept is None:
             J = np.eye(smooth.size) - self._jacobian()[np.ix_(smooth, smooth)]
-            inverse = self._inverses[key] = np.linalg.pinv(J)
-        return -(inverse @ r[smooth])
+            kept = self._inverses[key] = inverse(J)
+        return -matvec(kept, r[smooth])
 
     # -- search of the switching components ------------------------------------------------------------
     def _search(self, U: np.ndarray, r: Optional[np.ndarray], components: np.ndarray, widths: np.ndarray,
@@ -220,12 +254,12 @@ class InterfaceSolver:
         residual there if known. A component whose search finds no sign change,
         or a root rather than a jump, becomes smooth."""
         if components.size > 1:
-            dependence = (np.abs(self.coupling[components]) * goal).sum(axis=1) / goal[components]
+            dependence = np.array([dot(np.abs(self.coupling[k]), goal) / goal[k] for k in components])
             components = components[np.argsort(dependence, kind="stable")]
         for k in components:
             expected = float(U[k])
             if k in last:
-                expected = float(last[k][k] + self.coupling[k] @ (last[k] - U))
+                expected = float(last[k][k] + dot(self.coupling[k], last[k] - U))
             bracket = _Bracket(int(k), float(U[k]), r, float(widths[k]), float(goal[k]), self._slope(k), expected)
             trial, r_trial = U.copy(), r
             while not bracket.done:
@@ -252,10 +286,10 @@ class InterfaceSolver:
         locations' own error dominates)."""
         moved = located - previous
         moved[k] = 0.0
-        norm2 = float(moved @ moved)
+        norm2 = dot(moved, moved)
         if norm2 == 0.0 or max(map(abs, (moved / goal).tolist())) < COUPLING_EVIDENCE:
             return
-        mismatch = float(located[k] - previous[k] + self.coupling[k] @ moved)
+        mismatch = float(located[k] - previous[k] + dot(self.coupling[k], moved))
         self.coupling[k] -= mismatch * moved / norm2
 
 
