@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from test_orchestrator import ListSink, loop_spec  # the stand-in loop of the explicit masters' tests
 
-from flexarm.orchestration.cosim import master, masters
+from flexarm.orchestration.cosim import implicit_native, master, masters
 from flexarm.orchestration.cosim.implicit_master import IMPLICIT
 from flexarm.orchestration.cosim.progress import NoProgress
 from flexarm.orchestration.cosim.step_control import StepControl
@@ -91,11 +91,18 @@ def test_an_fmu_error_fails_the_run(loop_fmus):
     assert outcome.status == FAILED and "simulated actuator fault" in outcome.message
 
 
-def test_a_stop_request_ends_the_run_after_the_step(loop_fmus):
+@pytest.mark.parametrize("steps_in_c", [False, True])
+def test_a_stop_request_ends_the_run_after_the_step(loop_fmus, monkeypatch, steps_in_c):
+    """The Python steps stop after the step; the C steps (`implicit_native`) at the next output row."""
+    if steps_in_c and implicit_native.library() is None:
+        pytest.skip("no C compiler for the implicit master's step")
+    if not steps_in_c:
+        monkeypatch.setattr(implicit_native, "library", lambda: None)
     stop = master.StopRequest()
     stop.requested = True
     outcome, sink = run(stiff_spec(loop_fmus), IMPLICIT, 1e-3, stop=stop)
-    assert outcome.status == INTERRUPTED and outcome.t_end == pytest.approx(1e-3) and len(sink.times) == 2
+    assert outcome.status == INTERRUPTED and len(sink.times) == 2
+    assert outcome.t_end == pytest.approx(8e-3 if steps_in_c else 1e-3)       # the output interval is 8 steps
 
 
 def without_state(fmu: Path, out_dir: Path) -> Path:
