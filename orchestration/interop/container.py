@@ -66,7 +66,7 @@ def carried_files() -> Dict[str, Path]:
              f"{SLAVE_MODULE.replace('.', '/')}.py": Path(closed_loop_slave.__file__).resolve()}
     for folder, prefix in ((FMUS_DIR / "base", "fmus/base"), (ORCHESTRATION_DIR / "cosim", "orchestration/cosim")):
         files.update({f"{prefix}/{path.name}": path for path in sorted(folder.glob("*.py"))})
-    # the C of the Gauss-Seidel master's steps, compiled on first use (cosim.native_steps)
+    # the C of the masters' steps, compiled on first use (cosim.native_steps, cosim.implicit_native)
     files.update({f"orchestration/cosim/native/{path.name}": path
                   for path in sorted((ORCHESTRATION_DIR / "cosim" / "native").glob("*.c"))})
     return files
