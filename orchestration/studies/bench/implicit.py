@@ -18,7 +18,7 @@ GAUSS_SEIDEL = "gauss-seidel"
 def implicit_cost(scenario: Scenario, fmus, repeats: int, work_dir: Path) -> Dict[str, Any]:
     """Microseconds per communication step of the implicit and the Gauss-Seidel master on `scenario`,
     their ratio, the implicit master's work per step and the share of its stepping time (under
-    cProfile) spent getting, setting and freeing FMU states."""
+    cProfile) the FMUs spend in their Python code getting and setting their states."""
     def timed(master: str) -> Dict[str, Any]:
         return median_of(repeats, lambda: time_run(replace(scenario, master=master), fmus, work_dir), "stepping_s")
 
@@ -32,8 +32,9 @@ def implicit_cost(scenario: Scenario, fmus, repeats: int, work_dir: Path) -> Dic
     finally:
         profiler.disable()
     stats_of_profile = pstats.Stats(profiler).stats  # type: ignore[attr-defined]  # not in typeshed
-    state_s = sum(cumulative_time(stats_of_profile, "fmpy/fmi2.py", f) for f in
-                  ("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate"))
+    # the FMUs' own code serving fmi2GetFMUstate / fmi2SetFMUstate, whether the master's steps call them
+    # from Python (fmpy) or from C (cosim.implicit_native)
+    state_s = sum(cumulative_time(stats_of_profile, "base/slave.py", f) for f in ("_get_fmu_state", "_set_fmu_state"))
     return {"scenario": scenario.name, "steps": implicit["macro_steps"],
             "status": {m: r["status"] for m, r in runs.items()},
             "gauss_seidel_us_per_step": gauss_seidel["us_per_step"], "implicit_us_per_step": implicit["us_per_step"],
