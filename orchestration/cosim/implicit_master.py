@@ -126,7 +126,7 @@ class _Diverged(Exception):
     """A sweep or the model gave a non-finite value (the message says which)."""
 
 
-def _sensitivities_message(columns: Sequence[str], probes: Sequence[int], t: float) -> str:
+def _sensitivities_message(columns: Sequence[str], probes: np.ndarray, t: float) -> str:
     return (f"the step sensitivities of {', '.join(columns[j] for j in probes)} "
             f"became non-finite at t={time_label(t)} s")
 

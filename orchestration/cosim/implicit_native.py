@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import ctypes
 from pathlib import Path
-from typing import Dict, NamedTuple, Optional, Sequence
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -106,7 +106,7 @@ class ImplicitSteps:
     def __init__(self, lib: ctypes.CDLL, run):
         self._lib = lib
         torn, ports, n = run.torn, run.ports, len(run.interface)
-        self._keep = []            # every array the C structs point into
+        self._keep: List[object] = []      # every array the C structs point into
 
         def longs(values: Sequence[int]):
             array = (ctypes.c_long * max(len(values), 1))(*values)
@@ -178,7 +178,7 @@ class ImplicitSteps:
         return cls(lib, run)
 
     # -- stepping ------------------------------------------------------------------------------------
-    def run(self, t0: float, h: float, k0: int, n_steps: int) -> "tuple[int, Optional[Failure]]":
+    def run(self, t0: float, h: float, k0: int, n_steps: int) -> Tuple[int, Optional[Failure]]:
         """Steps k0 .. k0 + n_steps - 1 from t0 + k h (the row copied to the run's `prev` before each).
         Returns (steps completed, the failure of the next one or None)."""
         self._lib.im_run_steps(ctypes.byref(self._run), t0, h, k0, n_steps, ctypes.byref(self._result))
