@@ -21,8 +21,10 @@ One run measures, each timing the median of `Settings.repeats` repeats (fresh FM
   and on the project's; also fmpy's high-level ``setReal`` / ``doStep`` / ``getReal`` loop;
 * implicit: the implicit master's cost per communication step against the Gauss-Seidel master's on
   the reference scenario (``implicit_over_gauss_seidel``), with its work per step: holder (plant)
-  steps, follower (controller) steps and evaluations, and the share of its stepping time spent in
-  fmi2GetFMUstate / fmi2SetFMUstate / fmi2FreeFMUstate (``state_share``, under cProfile);
+  steps, follower (controller) steps and evaluations, and the share of its stepping time the FMUs
+  spend in their Python code for fmi2GetFMUstate / fmi2SetFMUstate (``state_share``, under cProfile)
+  with the number of such Python calls per step (``python_state_calls_per_step``; the loaders serve
+  the other state calls in C);
 * right-hand sides, in microseconds per call: ``ArmModel.derivative``, ``ArmModel.mass_and_bias``
   (the generated closed-form M(q) and C(q, qdot) qdot), each controller law's torque and weight
   derivative (``torque_and_derivative``);

@@ -34,6 +34,12 @@ def cumulative_time(stats, file_end: str, function: str, callers_in: Optional[st
     return total
 
 
+def call_count(stats, file_end: str, function: str) -> int:
+    """How many times `function` in files ending with `file_end` was called."""
+    return sum(calls for (file, _, name), (_, calls, _, _, _) in stats.items()
+               if name == function and file.replace("\\", "/").endswith(file_end))
+
+
 def profile_step(scenario: Scenario, fmus, work_dir: Path) -> Dict[str, Any]:
     """cProfile of one co-simulation run: the stepping time split into parts (seconds, share of the
     stepping time); set-up and freeing of the instances apart."""

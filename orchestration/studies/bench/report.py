@@ -47,7 +47,8 @@ def format_report(report: Dict[str, Any]) -> str:
                   f"Gauss-Seidel {_g(i['gauss_seidel_us_per_step'])} us/step: implicit/gauss-seidel "
                   f"{_g(i['implicit_over_gauss_seidel'])}; per step {_g(i['holder_steps_per_step'])} plant steps, "
                   f"{_g(i['follower_steps_per_step'])} controller steps, {_g(i['evaluations_per_step'])} controller "
-                  f"evaluations; FMU state get/set/free {100 * (i['state_share'] or 0.0):.0f} % of its stepping time"]
+                  f"evaluations; the FMUs' Python state code {100 * (i['state_share'] or 0.0):.0f} % of its stepping time "
+                  f"({_g(i['python_state_calls_per_step'])} calls per step, the rest served by the loaders)"]
     lines += ["", "right-hand side, us per call"]
     lines += [f"  {name:<44} {_g(us):>8}" for name, us in report["rhs_us"].items()]
     p = report["profile"]

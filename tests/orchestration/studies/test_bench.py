@@ -104,7 +104,10 @@ def test_overhead_and_profile_are_consistent(quick_bench):
     assert _positive(implicit["implicit_over_gauss_seidel"])
     # every step steps the plant and the controller at least once; the first one also differentiates
     assert implicit["holder_steps_per_step"] > 1.0 and implicit["follower_steps_per_step"] >= 1.0
-    assert implicit["evaluations_per_step"] > 0 and 0.0 < implicit["state_share"] < 1.0
+    assert implicit["evaluations_per_step"] > 0 and 0.0 <= implicit["state_share"] < 1.0
+    # every step saves the plant's and the controller's state and most restore one: the loaders serve
+    # them in C, Python only takes a snapshot when something it answered may have changed the state
+    assert implicit["python_state_calls_per_step"] < 0.5
     assert "implicit/gauss-seidel" in stdout
     profile = report["profile"]
     assert profile["status"] == "completed" and profile["simulated_s"] == pytest.approx(QUICK.profile_time)
