@@ -50,6 +50,11 @@ statistics in `Outcome.iteration`): holder steps (sweeps and finite-difference s
 steps, follower evaluations (the model's; each sets the follower's inputs that depend on U and
 gets the outputs the interface needs), and per step one state save of each looped instance and a
 state restore per instance stepped again.
+
+Where every instance is FMI 2.0 and a C compiler is there, the steps run in C (`implicit_native`:
+the same arithmetic in the same order, from one output row to the next, a stop request seen at the
+next row); this module's Python steps are the fallback and the contract, and give the same numbers.
+An FMI 3.0 instance allowed to return early ends the run as ``diverged`` at the time it returned at.
 """
 from __future__ import annotations
 
