@@ -1,6 +1,8 @@
-"""Test helpers around fmpy: the FMI status of a call, and the C host's call sequence through fmpy."""
+"""Test helpers around fmpy: the FMI status of a call, the C host's call sequence through fmpy, and
+the counters of what an FMU's loader served."""
 from __future__ import annotations
 
+import ctypes
 from pathlib import Path
 from typing import List, Sequence, Tuple
 
@@ -37,3 +39,13 @@ def run_sequence(fmu: Path, work_dir: Path, start: float, step: float, n_steps: 
         slave.terminate()
     slave.freeInstance()
     return rows
+
+
+def loader_counts(fmu: FmpyInstance, function: str, n: int) -> Tuple[int, ...]:
+    """The `n` counters the FMU's loader keeps for the instance, as its export `function`
+    (``flexarm_loader_served``, ``flexarm_loader_served_states``) reports them."""
+    counts = (ctypes.c_ulonglong * n)()
+    served = getattr(fmu.slave.dll, function)
+    served.restype, served.argtypes = ctypes.c_int, [ctypes.c_void_p, ctypes.POINTER(ctypes.c_ulonglong)]
+    assert served(fmu.slave.component, counts) == 1
+    return tuple(counts)

@@ -19,17 +19,17 @@ The library is compiled on first use (`flexarm.fmus.c_compiler`); without a C co
 from __future__ import annotations
 
 import ctypes
-from pathlib import Path
 from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
 from ...fmus import c_compiler
 from .interface_solver import Predictor
+from .native_steps import HEADERS, SOURCE_DIR, Fmi2Port, fill_port, function_address
 
-SOURCE_DIR = Path(__file__).resolve().parent / "native"
 #: The calls of the result's `call`, in the order of implicit_step.c's IM_SET_REAL .. IM_FREE_STATE.
-CALLS = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal", "fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate")
+STATE_CALLS = ("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate")
+CALLS = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal", *STATE_CALLS)
 DONE, CALL_FAILED, ROW_NOT_FINITE, S_NOT_FINITE, MODEL_NOT_FINITE = range(5)
 _P = ctypes.c_void_p
 _PINV = ctypes.CFUNCTYPE(None, ctypes.c_size_t, ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double))
@@ -37,12 +37,9 @@ _PINV = ctypes.CFUNCTYPE(None, ctypes.c_size_t, ctypes.POINTER(ctypes.c_double),
 
 class _Port(ctypes.Structure):
     """``im_port`` of implicit_step.c."""
-    _fields_ = [("component", _P), ("set_real", _P), ("get_real", _P), ("do_step", _P), ("get_state", _P),
-                ("set_state", _P), ("free_state", _P), ("n_in", ctypes.c_size_t), ("in_vr", _P), ("in_buf", _P),
-                ("feeds", _P), ("n_out", ctypes.c_size_t), ("out_vr", _P), ("offset", ctypes.c_long),
-                ("no_set_fmu_state_prior", ctypes.c_int), ("ft_in", ctypes.c_size_t), ("ft_in_vr", _P),
-                ("ft_in_buf", _P), ("ft_sources", _P), ("ft_out", ctypes.c_size_t), ("ft_out_vr", _P),
-                ("ft_out_buf", _P), ("ft_targets", _P), ("state", _P)]
+    _fields_ = [("io", Fmi2Port), ("get_state", _P), ("set_state", _P), ("free_state", _P),
+                ("ft_in", ctypes.c_size_t), ("ft_in_vr", _P), ("ft_in_buf", _P), ("ft_sources", _P),
+                ("ft_out", ctypes.c_size_t), ("ft_out_vr", _P), ("ft_out_buf", _P), ("ft_targets", _P), ("state", _P)]
 
 
 class _Result(ctypes.Structure):
@@ -77,11 +74,7 @@ def _declare(lib: ctypes.CDLL) -> None:
 
 #: ``library()``: the loaded ctypes library, or None without a C compiler
 library = c_compiler.SharedLibrary(SOURCE_DIR / ("libflexarm_implicit" + c_compiler.LIBRARY_SUFFIX),
-                                   [SOURCE_DIR / "implicit_step.c"], [], "the implicit master's step", _declare)
-
-
-def _address(function) -> int:
-    return ctypes.cast(function, ctypes.c_void_p).value or 0
+                                   [SOURCE_DIR / "implicit_step.c"], HEADERS, "the implicit master's step", _declare)
 
 
 @_PINV
@@ -121,17 +114,9 @@ class ImplicitSteps:
         self._ports = (_Port * len(ports))()
         feedthrough = dict(zip(torn.followers, run.feedthrough))
         for i, (c_port, port) in enumerate(zip(self._ports, ports)):
-            dll = port.unit.slave.dll
-            c_port.component = port.component
-            (c_port.set_real, c_port.get_real, c_port.do_step, c_port.get_state, c_port.set_state,
-             c_port.free_state) = (_address(getattr(dll, name)) for name in
-                                   ("fmi2SetReal", "fmi2GetReal", "fmi2DoStep", "fmi2GetFMUstate", "fmi2SetFMUstate",
-                                    "fmi2FreeFMUstate"))
-            c_port.n_in, c_port.in_vr, c_port.in_buf = port.n_in, ctypes.addressof(port.in_vr), \
-                ctypes.addressof(port.in_buf)
-            c_port.feeds = longs([j for _, j in port.feeds])
-            c_port.n_out, c_port.out_vr, c_port.offset = port.n_out, ctypes.addressof(port.out_vr), port.offset
-            c_port.no_set_fmu_state_prior = port.no_earlier_state
+            fill_port(c_port.io, port, self._keep)
+            c_port.get_state, c_port.set_state, c_port.free_state = (
+                function_address(port.unit.slave.dll, name) for name in STATE_CALLS)
             if i in feedthrough:
                 ft = feedthrough[i]
                 c_port.ft_in, c_port.ft_in_vr, c_port.ft_in_buf = ft.n_in, ctypes.addressof(ft.in_vr), \
@@ -150,7 +135,7 @@ class ImplicitSteps:
         self._step_buffers = [np.zeros(n), np.zeros(p), self.bad_U]
         c = self._run = _Run()
         c.ports, c.n_ports = ctypes.addressof(self._ports), len(ports)
-        c.row, c.prev, c.base_row = ctypes.addressof(run.row), ctypes.addressof(run.prev), ctypes.addressof(run.base_row)
+        c.row, c.prev, c.base_row = (ctypes.addressof(b) for b in (run.row, run.prev, run.base_row))
         c.n_row, c.n = len(run.row), n
         c.interface, c.n_probes, c.probes = longs(run.interface.tolist()), p, longs(run.probes.tolist())
         for name, indices in zip(_INDEX_LISTS, (run.first_sweep, torn.sensed, torn.trailing, torn.looped,

@@ -68,7 +68,7 @@ def carried_files() -> Dict[str, Path]:
         files.update({f"{prefix}/{path.name}": path for path in sorted(folder.glob("*.py"))})
     # the C of the masters' steps, compiled on first use (cosim.native_steps, cosim.implicit_native)
     files.update({f"orchestration/cosim/native/{path.name}": path
-                  for path in sorted((ORCHESTRATION_DIR / "cosim" / "native").glob("*.c"))})
+                  for path in sorted((ORCHESTRATION_DIR / "cosim" / "native").glob("*.[ch]"))})
     return files
 
 

@@ -11,28 +11,10 @@
  * (naming the instance and the call) or the row became non-finite. Nothing here knows the models.
  */
 #include <math.h>
-#include <stddef.h>
 #include <string.h>
 
-typedef int (*set_real_fn)(void *component, const unsigned int vr[], size_t nvr, const double value[]);
-typedef int (*get_real_fn)(void *component, const unsigned int vr[], size_t nvr, double value[]);
-typedef int (*do_step_fn)(void *component, double t, double h, int no_set_fmu_state_prior);
+#include "fmi2_port.h"
 
-/* One instance of the loop, as `master.Port` holds it. */
-typedef struct {
-    void *component;
-    set_real_fn set_real;
-    get_real_fn get_real;
-    do_step_fn do_step;
-    size_t n_in;
-    const unsigned int *in_vr;
-    double *in_buf;
-    const long *feeds;          /* row position of each input */
-    size_t n_out;
-    const unsigned int *out_vr;
-    long offset;                /* row position of the first output */
-    int no_set_fmu_state_prior;
-} gs_port;
 
 /* Where a loop stopped early. */
 enum { GS_DONE = 0, GS_CALL_FAILED = 1, GS_NOT_FINITE = 2 };
@@ -46,8 +28,6 @@ typedef struct {
     int status;                 /* its fmi2Status */
 } gs_result;
 
-#define FMI2_WARNING 1
-
 static int row_finite(const double *row, size_t n) {
     double sum = 0.0;
     for (size_t i = 0; i < n; i++) sum += row[i];
@@ -55,7 +35,7 @@ static int row_finite(const double *row, size_t n) {
 }
 
 /* Steps k = k0 .. k0 + n_steps - 1 of size h from t0 + k h; see the header comment. */
-void gs_run(const gs_port *ports, size_t n_ports, double *row, double *previous, size_t n_row, double t0,
+void gs_run(const fmi2_port *ports, size_t n_ports, double *row, double *previous, size_t n_row, double t0,
             double h, long k0, long n_steps, gs_result *result) {
     result->steps = 0;
     result->reason = GS_DONE;
@@ -63,7 +43,7 @@ void gs_run(const gs_port *ports, size_t n_ports, double *row, double *previous,
         double t = t0 + (double)(k0 + s) * h;
         memcpy(previous, row, n_row * sizeof(double));
         for (size_t p = 0; p < n_ports; p++) {
-            const gs_port *port = &ports[p];
+            const fmi2_port *port = &ports[p];
             int status;
             if (port->n_in) {
                 for (size_t i = 0; i < port->n_in; i++) port->in_buf[i] = row[port->feeds[i]];

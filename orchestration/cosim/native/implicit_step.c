@@ -18,35 +18,19 @@
  * _Diverged messages.
  */
 #include <math.h>
-#include <stddef.h>
 #include <string.h>
 
-typedef int (*set_real_fn)(void *component, const unsigned int vr[], size_t nvr, const double value[]);
-typedef int (*get_real_fn)(void *component, const unsigned int vr[], size_t nvr, double value[]);
-typedef int (*do_step_fn)(void *component, double t, double h, int no_set_fmu_state_prior);
-typedef int (*get_state_fn)(void *component, void **state);
-typedef int (*set_state_fn)(void *component, void *state);
-typedef int (*free_state_fn)(void *component, void **state);
+#include "fmi2_port.h"
+
 /* The pseudo-inverse of an m x m matrix (row-major) into out: numpy's, for a singular J only. */
 typedef void (*pinv_fn)(size_t m, const double *J, double *out);
 
 /* One instance: its `master.Port` buffers and, for a follower, its `_Feedthrough`'s. */
 typedef struct {
-    void *component;
-    set_real_fn set_real;
-    get_real_fn get_real;
-    do_step_fn do_step;
+    fmi2_port io;
     get_state_fn get_state;
     set_state_fn set_state;
     free_state_fn free_state;
-    size_t n_in;
-    const unsigned int *in_vr;
-    double *in_buf;
-    const long *feeds;           /* row position of each input */
-    size_t n_out;
-    const unsigned int *out_vr;
-    long offset;                 /* row position of the first output */
-    int no_set_fmu_state_prior;
     size_t ft_in;                /* feedthrough: inputs whose sources depend on U */
     const unsigned int *ft_in_vr;
     double *ft_in_buf;
@@ -128,7 +112,6 @@ typedef struct {
 #define SWEEPS_BEFORE_REFRESH 3
 #define MAX_SWEEPS 12
 
-#define FMI2_WARNING 1
 #define N1 (run->n + 1)          /* VLA sizes (never zero) */
 
 /* -- small shared operations (interface_solver.matvec, dot, inverse) ------------------------------- */
@@ -190,16 +173,16 @@ static int failed(im_run *run, size_t p, int call, int status) {
 
 static int push(im_run *run, size_t p) {
     im_port *port = &run->ports[p];
-    if (!port->n_in) return 0;
-    for (size_t i = 0; i < port->n_in; i++) port->in_buf[i] = run->row[port->feeds[i]];
-    CHECK(p, IM_SET_REAL, port->set_real(port->component, port->in_vr, port->n_in, port->in_buf));
+    if (!port->io.n_in) return 0;
+    for (size_t i = 0; i < port->io.n_in; i++) port->io.in_buf[i] = run->row[port->io.feeds[i]];
+    CHECK(p, IM_SET_REAL, port->io.set_real(port->io.component, port->io.in_vr, port->io.n_in, port->io.in_buf));
     return 0;
 }
 
 static int fetch(im_run *run, size_t p) {
     im_port *port = &run->ports[p];
-    if (!port->n_out) return 0;
-    CHECK(p, IM_GET_REAL, port->get_real(port->component, port->out_vr, port->n_out, run->row + port->offset));
+    if (!port->io.n_out) return 0;
+    CHECK(p, IM_GET_REAL, port->io.get_real(port->io.component, port->io.out_vr, port->io.n_out, run->row + port->io.offset));
     return 0;
 }
 
@@ -208,7 +191,7 @@ static int feed_inputs(im_run *run, size_t p) {
     im_port *port = &run->ports[p];
     if (!port->ft_in) return 0;
     for (size_t i = 0; i < port->ft_in; i++) port->ft_in_buf[i] = run->row[port->ft_sources[i]];
-    CHECK(p, IM_SET_REAL, port->set_real(port->component, port->ft_in_vr, port->ft_in, port->ft_in_buf));
+    CHECK(p, IM_SET_REAL, port->io.set_real(port->io.component, port->ft_in_vr, port->ft_in, port->ft_in_buf));
     return 0;
 }
 
@@ -217,7 +200,7 @@ static int feed_through(im_run *run, size_t p) {
     TRY(feed_inputs(run, p));
     im_port *port = &run->ports[p];
     if (!port->ft_out) return 0;
-    CHECK(p, IM_GET_REAL, port->get_real(port->component, port->ft_out_vr, port->ft_out, port->ft_out_buf));
+    CHECK(p, IM_GET_REAL, port->io.get_real(port->io.component, port->ft_out_vr, port->ft_out, port->ft_out_buf));
     for (size_t i = 0; i < port->ft_out; i++) run->row[port->ft_targets[i]] = port->ft_out_buf[i];
     return 0;
 }
@@ -644,9 +627,9 @@ static int sweep(im_run *run, const double *U, const long *indices, size_t count
     for (size_t a = 0; a < count; a++) {
         size_t p = (size_t)indices[a];
         im_port *port = &run->ports[p];
-        if (restore) CHECK(p, IM_SET_STATE, port->set_state(port->component, port->state));
+        if (restore) CHECK(p, IM_SET_STATE, port->set_state(port->io.component, port->state));
         TRY(push(run, p));
-        CHECK(p, IM_DO_STEP, port->do_step(port->component, t, run->step_size, port->no_set_fmu_state_prior));
+        CHECK(p, IM_DO_STEP, port->io.do_step(port->io.component, t, run->step_size, port->io.no_set_fmu_state_prior));
         TRY(fetch(run, p));
     }
     return 0;
@@ -771,14 +754,14 @@ static int step(im_run *run, double t, double h) {
         size_t p = (size_t)run->looped[saved];
         im_port *port = &run->ports[p];
         port->state = NULL;
-        int status = port->get_state(port->component, &port->state);
+        int status = port->get_state(port->io.component, &port->state);
         if (status > FMI2_WARNING) { ended = failed(run, p, IM_GET_STATE, status); break; }
     }
     if (!ended) ended = iterate(run, t);
     for (size_t a = 0; a < saved; a++) {     /* the finally: a failing free ends the run with its own error */
         size_t p = (size_t)run->looped[a];
         im_port *port = &run->ports[p];
-        int status = port->free_state(port->component, &port->state);
+        int status = port->free_state(port->io.component, &port->state);
         port->state = NULL;
         if (status > FMI2_WARNING) ended = failed(run, p, IM_FREE_STATE, status);
     }

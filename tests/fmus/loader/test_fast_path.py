@@ -8,12 +8,11 @@ rule to Python: a value Python refuses, a bad step, a step Python discards, a pa
 of Step Mode go to Python, which logs and refuses them, and nothing changes. What the fast path
 writes is what Python reads.
 """
-import ctypes
 import math
 
 import numpy as np
 import pytest
-from fmpy_host import FmpyInstance, status_of
+from fmpy_host import FmpyInstance, loader_counts, status_of
 
 from flexarm.fmus.reference.trajectory import PAPER_T_SWITCH, Trajectory
 from flexarm.orchestration.engines.runner import run_scenario
@@ -26,11 +25,7 @@ CONTROLLERS = ("NNTipController", "LewisNNController")
 
 def _served(fmu: FmpyInstance):
     """(fmi2GetReal, fmi2SetReal, fmi2DoStep) calls of the instance the loader answered itself."""
-    counts = (ctypes.c_ulonglong * 3)()
-    served = fmu.slave.dll.flexarm_loader_served
-    served.restype, served.argtypes = ctypes.c_int, [ctypes.c_void_p, ctypes.POINTER(ctypes.c_ulonglong)]
-    assert served(fmu.slave.component, counts) == 1
-    return tuple(counts)
+    return loader_counts(fmu, "flexarm_loader_served", 3)
 
 
 def _outputs(fmu: FmpyInstance):

@@ -12,7 +12,7 @@ import ctypes
 
 import numpy as np
 import pytest
-from fmpy_host import FmpyInstance, status_of
+from fmpy_host import FmpyInstance, loader_counts, status_of
 
 FMI_OK, FMI_WARNING, FMI_ERROR = 0, 1, 3
 H = 1e-3
@@ -21,11 +21,7 @@ MODELS = ("FlexibleArm", "NNTipController", "LewisNNController", "TipTrajectory"
 
 def _served_states(fmu: FmpyInstance):
     """(fmi2GetFMUstate, fmi2SetFMUstate) calls of the instance the loader answered itself."""
-    counts = (ctypes.c_ulonglong * 2)()
-    served = fmu.slave.dll.flexarm_loader_served_states
-    served.restype, served.argtypes = ctypes.c_int, [ctypes.c_void_p, ctypes.POINTER(ctypes.c_ulonglong)]
-    assert served(fmu.slave.component, counts) == 1
-    return tuple(counts)
+    return loader_counts(fmu, "flexarm_loader_served_states", 2)
 
 
 def _reals(fmu: FmpyInstance, causality: str):
