@@ -54,7 +54,9 @@ def compile_library(target: Path, sources: Sequence[Path], what: str,
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as work:
         partial = Path(work) / target.name
-        command = [compiler, "-O2", "-shared", "-fPIC", *(f"-I{d}" for d in include_dirs), "-o", str(partial),
+        # no fused multiply-adds: the C then rounds as its Python twins do (numpy never fuses)
+        command = [compiler, "-O2", "-ffp-contract=off", "-shared", "-fPIC", *(f"-I{d}" for d in include_dirs),
+                   "-o", str(partial),
                    *map(str, sources), "-lm"]
         result = subprocess.run(command, capture_output=True, text=True)
         if result.returncode != 0:

@@ -173,6 +173,7 @@ class FlexibleArm(FlexarmSlave):
         try:
             x_new = integrator.advance(x, self.tau, h)
         except StepFailure as failure:
+            self.control[:] = start_control      # a step not taken leaves the integrator as it was
             return self._integration_failed(t, h, str(failure))
         reason = model.divergence(x_new, self.divergence_ratio)
         if reason is not None:
@@ -180,7 +181,11 @@ class FlexibleArm(FlexarmSlave):
                 located = self._valid_in_python(duration, start_control)
                 assert located is not None, "the located step was found valid before"
                 self._take_in_python(located, t + duration)
-            return self._diverged(t, h, reason, lambda s: self._valid_in_python(s, start_control) is not None, take)
+            outcome = self._diverged(t, h, reason, lambda s: self._valid_in_python(s, start_control) is not None,
+                                     take)
+            if outcome is False:
+                self.control[:] = start_control
+            return outcome
         self._take_in_python(x_new, t + h)
         return True
 
@@ -227,9 +232,12 @@ class FlexibleArm(FlexarmSlave):
             self.log(f"diverged at t = {t + h:.6g} s: {reason}; state kept at t = {t:.6g} s", Fmi2Status.discard)
             return False
         duration = last_valid_duration(valid, h)
+        if duration == 0.0:     # no progress to report: the step is discarded, as without early return
+            self.log(f"diverged within {LOCATION_ACCURACY:g} s of t = {t:.9g} s (at the step's end t = {t + h:.6g} s "
+                     f"{reason}); state kept at t = {t:.9g} s", Fmi2Status.discard)
+            return False
         stop = t + duration
-        if duration > 0.0:
-            take(duration)
+        take(duration)
         self.log(f"diverged at t = {stop:.9g} s (located to {LOCATION_ACCURACY:g} s; at the step's end "
                  f"t = {t + h:.6g} s {reason}); returned early with the state at t = {stop:.9g} s and asks "
                  "to end the simulation", Fmi2Status.warning)

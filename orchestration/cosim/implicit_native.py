@@ -24,7 +24,7 @@ from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 import numpy as np
 
 from ...fmus import c_compiler
-from .interface_solver import Predictor
+from .interface_solver import Predictor, pseudo_inverse
 from .native_steps import HEADERS, SOURCE_DIR, Fmi2Port, fill_port, function_address
 
 #: The calls of the result's `call`, in the order of implicit_step.c's IM_SET_REAL .. IM_FREE_STATE.
@@ -79,8 +79,9 @@ library = c_compiler.SharedLibrary(SOURCE_DIR / ("libflexarm_implicit" + c_compi
 
 @_PINV
 def _pinv(m, J, out) -> None:
-    """np.linalg.pinv of the m x m J into out: `interface_solver.inverse`'s fallback on a singular J."""
-    np.ctypeslib.as_array(out, (m, m))[:] = np.linalg.pinv(np.ctypeslib.as_array(J, (m, m)))
+    """`interface_solver.pseudo_inverse` of the m x m J into out: `inverse`'s fallback on a singular J
+    (it raises nothing: an exception could not cross the C)."""
+    np.ctypeslib.as_array(out, (m, m))[:] = pseudo_inverse(np.ctypeslib.as_array(J, (m, m)))
 
 
 class Failure(NamedTuple):

@@ -85,15 +85,24 @@ def matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.array([dot(row, v) for row in M], float).reshape(M.shape[0])
 
 
+def pseudo_inverse(J: np.ndarray) -> np.ndarray:
+    """np.linalg.pinv of J; NaN where it does not converge (J not finite), so that the Newton step
+    made with it leaves the finite numbers and the master ends the run as diverged."""
+    try:
+        return np.linalg.pinv(J)
+    except np.linalg.LinAlgError:
+        return np.full_like(J, np.nan)
+
+
 def inverse(J: np.ndarray) -> np.ndarray:
     """J^-1 by Gauss-Jordan elimination with partial pivoting (the first largest pivot); the
-    pseudo-inverse (np.linalg.pinv) where a pivot is zero (J singular)."""
+    pseudo-inverse (`pseudo_inverse`) where a pivot is zero (J singular)."""
     m = J.shape[0]
     A = [row + [1.0 if i == j else 0.0 for j in range(m)] for i, row in enumerate(J.tolist())]
     for c in range(m):
         p = max(range(c, m), key=lambda i: abs(A[i][c]))
         if A[p][c] == 0.0:
-            return np.linalg.pinv(J)
+            return pseudo_inverse(J)
         A[c], A[p] = A[p], A[c]
         pivot = A[c][c]
         A[c] = [x / pivot for x in A[c]]

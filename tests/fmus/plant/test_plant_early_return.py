@@ -9,8 +9,12 @@ from fmpy.fmi2 import FMU2Slave, fmi2Discard
 from fmpy.fmi3 import FMU3Slave, fmi3Discard, fmi3Warning
 from scipy.integrate import solve_ivp
 
+from flexarm.fmus.base.fmi3_early_return import EarlyReturn
+from flexarm.fmus.base.fmi3_slave import Fmi3Slave
 from flexarm.fmus.plant.arm_model import ArmModel, ArmParameters
 from flexarm.fmus.plant.divergence_time import LOCATION_ACCURACY, last_valid_duration
+from flexarm.fmus.plant.native_step import PlantStep
+from flexarm.fmus.plant.slave import FlexibleArm
 
 H = 1e-3
 #: A limit the arm reaches within a few tens of milliseconds under TORQUE (the paper's 1.0 takes a
@@ -137,10 +141,53 @@ def test_without_early_return_the_step_is_discarded_as_before(fmi3_plant):
     assert "state kept at t" in log[-1][1]
 
 
-def test_a_step_from_the_early_return_time_returns_early_again_at_once(fmi3_plant):
-    """The arm is at its limit at t*: a host that steps on anyway gets no further than the location accuracy."""
-    fmu, vr, _ = fmi3_plant(True)
+def test_a_step_from_the_early_return_time_is_discarded(fmi3_plant):
+    """The arm is at its limit at t*: a host that steps on anyway gets no progress, which is a discard
+    (the state kept at t*), not another early return at the same time."""
+    fmu, vr, log = fmi3_plant(True)
     _, _, (_, _, _, t_stop) = _step_until_it_stops(fmu, vr)
-    event, terminate, early, t_again = fmu.doStep(t_stop, H)
-    assert early and terminate and not event
-    assert t_stop <= t_again <= t_stop + LOCATION_ACCURACY
+    at_limit = _state(fmu, vr)
+    with pytest.raises(FMICallException) as discarded:
+        fmu.doStep(t_stop, H)
+    assert discarded.value.status == fmi3Discard
+    assert fmu.getFloat64([0]) == [t_stop]
+    assert all(np.array_equal(value, at_limit[name]) for name, value in _state(fmu, vr).items())
+    assert f"state kept at t = {t_stop:.9g} s" in log[-1][1]
+
+
+class _Plant3(Fmi3Slave, FlexibleArm):
+    """The FMI 3.0 plant outside an FMU, stepping in C or in Python (`native`), early return allowed."""
+
+    def early_return_allowed(self) -> bool:
+        return True
+
+
+def _early_return_time(native: bool) -> float:
+    """The time the plant outside an FMU returns early at under TORQUE, stepping in C or in Python;
+    checks that the step it is then asked for is discarded with the integrator's control kept."""
+    plant = _Plant3(instance_name="plant")
+    for name, value in SETTINGS.items():
+        setattr(plant, name, value)
+    plant.enter_initialization_mode()
+    plant.exit_initialization_mode()
+    plant.tau[:] = TORQUE
+    assert (plant.native is not None) == native
+    t = 0.0
+    for _ in range(1000):
+        returned = plant.do_step(t, H)
+        if isinstance(returned, EarlyReturn):
+            break
+        assert returned is True
+        t += H
+    assert isinstance(returned, EarlyReturn) and t < returned.time < t + H
+    control = plant.control.copy()
+    assert plant.do_step(returned.time, H) is False                   # at the limit: discarded
+    assert np.array_equal(plant.control, control)
+    return returned.time
+
+
+def test_the_python_step_returns_early_where_the_c_step_does(monkeypatch):
+    in_c = _early_return_time(native=True)
+    monkeypatch.setattr(PlantStep, "create", classmethod(lambda cls, slave, model: None))
+    in_python = _early_return_time(native=False)
+    assert abs(in_python - in_c) < 10 * LOCATION_ACCURACY

@@ -3,7 +3,8 @@ known maps (smooth stiff, switching), and the predictor."""
 import numpy as np
 import pytest
 
-from flexarm.orchestration.cosim.interface_solver import PRECISION, InterfaceSolver, Predictor
+from flexarm.orchestration.cosim.implicit_native import _pinv
+from flexarm.orchestration.cosim.interface_solver import PRECISION, InterfaceSolver, Predictor, inverse
 from flexarm.orchestration.cosim.torn_inputs import torn_inputs
 
 # The paper's loop as the master sees it, in its visiting order (trajectory, plant, controller), with
@@ -36,6 +37,20 @@ def test_an_instance_fed_by_the_loop_is_looped_and_one_beside_it_is_not():
 
 def _solver(n, rtol=1e-6, atol=1e-9):
     return InterfaceSolver(n, rtol, atol, np.ones(n))
+
+
+def test_the_inverse_by_elimination_and_its_pseudo_inverse_fallback():
+    J = np.array([[4.0, -2.0, 1.0], [3.0, 6.0, -4.0], [2.0, 1.0, 8.0]])
+    np.testing.assert_allclose(inverse(J) @ J, np.eye(3), atol=1e-15)
+    singular = np.array([[0.0, 2.0], [0.0, 1.0]])      # a zero pivot: numpy's pseudo-inverse
+    np.testing.assert_allclose(inverse(singular), np.linalg.pinv(singular), rtol=0, atol=0)
+    # a singular J that is not finite: no exception (none could cross the C steps' callback), NaN, so
+    # the Newton step made with it ends the run as diverged on both paths
+    broken = np.array([[0.0, np.inf], [0.0, 1.0]])
+    assert np.isnan(inverse(broken)).all()
+    out = np.zeros((2, 2))
+    _pinv(2, np.ctypeslib.as_ctypes(broken.ravel()), np.ctypeslib.as_ctypes(out.ravel()))
+    assert np.isnan(out).all()
 
 
 def test_newton_solves_a_stiff_smooth_coupling():
