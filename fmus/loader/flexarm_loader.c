@@ -302,8 +302,12 @@ static int serve_do_step(flexarm_shared *s, double t, double h) {
 #define SNAPSHOT_CRC_AT 12
 #define SNAPSHOT_CRC_FROM 16
 
+/* This copy of the library (each extracted FMU loads its own): a state it made carries its address. */
+static const char library_copy;
+
 typedef struct {
     uint64_t magic;               /* STATE_MAGIC while the state exists */
+    const void *library;          /* &library_copy of the library that made a C snapshot */
     const Instance *owner;        /* the instance a C snapshot was taken of */
     unsigned long long generation; /* the owner's generation then */
     fmi2FMUstate python;          /* Python's state (the inner binary's), or NULL */
@@ -421,6 +425,7 @@ static int serve_get_state(Instance *inst, State *state) {
     memcpy(bytes, inst->snapshot, inst->snapshot_size);
     for (size_t k = 0; k < inst->n_parts; k++)
         memcpy(bytes + inst->parts[k].offset, inst->parts[k].address, inst->parts[k].size);
+    state->library = &library_copy;
     state->owner = inst;
     state->generation = inst->generation;
     state->bytes = bytes;
@@ -429,11 +434,13 @@ static int serve_get_state(Instance *inst, State *state) {
     return 1;
 }
 
-/* fmi2SetFMUstate in C: a C snapshot of this instance and generation has its parts copied back; 0
- * (nothing changed) for any other state. */
+/* fmi2SetFMUstate in C: a C snapshot of this instance and generation, made by this copy of the library
+ * (an instance of another copy may lie at a freed instance's address, with the same generation
+ * number), has its parts copied back; 0 (nothing changed) for any other state. */
 static int serve_set_state(Instance *inst, const State *state) {
     const flexarm_shared *s = inst->shared;
-    if (!s || !s->stepping || !state->bytes || state->owner != inst || state->generation != inst->generation ||
+    if (!s || !s->stepping || !state->bytes || state->library != &library_copy || state->owner != inst ||
+        state->generation != inst->generation ||
         inst->snapshot_generation != inst->generation || state->size != inst->snapshot_size)
         return 0;
     for (size_t k = 0; k < inst->n_parts; k++)
