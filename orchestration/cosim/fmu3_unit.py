@@ -21,16 +21,15 @@ a discard, so the masters end the run as they end it on fmi3Discard, at that tim
 from __future__ import annotations
 
 import ctypes
-import shutil
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import fmpy
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Discard, fmi3Error, fmi3Fatal, fmi3Float64
+from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Discard, fmi3Float64
 from fmpy.model_description import ModelDescription, ModelVariable
 
 from .fmi3_elements import ElementView, start_images
-from .fmu_unit import FmuUnit, status_name
+from .fmu_unit import FmuUnit
 
 #: fmpy's getter and setter name of each element type.
 _ACCESS = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
@@ -188,19 +187,8 @@ class Fmu3Unit(FmuUnit):
         return (lambda: set_real(component, set_vr, n_set, set_values),
                 lambda: get_real(component, get_vr, n_get, get_values))
 
-    def close(self) -> List[str]:
-        """Terminate and free the instance, remove the extracted files; returns problems met (no call
-        after fmi3Fatal, no fmi3Terminate after fmi3Error)."""
-        problems: List[str] = []
-        if self.fmu3 is not None and self.fmu3.component is not None and self.last_status < fmi3Fatal:
-            if self._initialized and self.last_status < fmi3Error:
-                try:
-                    self.fmu3.terminate()
-                except FMICallException as e:
-                    problems.append(f"{self.name}: fmi3Terminate returned {status_name(e.status)}")
-            self.fmu3.freeInstance()
+    def _loaded(self) -> Any:
+        return self.fmu3
+
+    def _forget_instance(self) -> None:
         self.fmu3 = None
-        if self._unzip_dir is not None:
-            shutil.rmtree(self._unzip_dir, ignore_errors=True)
-            self._unzip_dir = None
-        return problems

@@ -182,21 +182,29 @@ class FmuUnit:
 
         return set_real, get_real
 
+    def _loaded(self) -> Any:
+        """The fmpy instance if one was made (`close` terminates and frees it), else None."""
+        return self.fmu
+
+    def _forget_instance(self) -> None:
+        self.fmu = None
+
     def close(self) -> List[str]:
         """Terminate and free the instance, remove the extracted files; returns problems met.
 
-        FMI 2.0 forbids every call after fmi2Fatal and fmi2Terminate after fmi2Error, so those
-        calls are skipped for an instance that returned them.
+        FMI 2.0 and 3.0 forbid every call after Fatal and Terminate after Error (the same status
+        codes in both), so those calls are skipped for an instance that returned them.
         """
         problems: List[str] = []
-        if self.fmu is not None and self.fmu.component is not None and self.last_status < fmi2Fatal:
+        fmu = self._loaded()
+        if fmu is not None and fmu.component is not None and self.last_status < fmi2Fatal:
             if self._initialized and self.last_status < fmi2Error:
                 try:
-                    self.fmu.terminate()
+                    fmu.terminate()
                 except FMICallException as e:
-                    problems.append(f"{self.name}: fmi2Terminate returned {status_name(e.status)}")
-            self.fmu.freeInstance()
-        self.fmu = None
+                    problems.append(f"{self.name}: {self.api}Terminate returned {status_name(e.status)}")
+            fmu.freeInstance()
+        self._forget_instance()
         if self._unzip_dir is not None:
             shutil.rmtree(self._unzip_dir, ignore_errors=True)
             self._unzip_dir = None
