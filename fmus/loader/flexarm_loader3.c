@@ -193,7 +193,7 @@ static __thread Instance *constructing;
  * this library's version and size. */
 FMI3_ATTACH_EXPORT int flexarm_loader_attach(flexarm_shared *shared, size_t size) {
     Instance *inst = constructing;
-    if (!inst || !shared || size != sizeof *shared || shared->version != FLEXARM_SHARED_VERSION) return 0;
+    if (!inst || !flexarm_shared_fits(shared, size)) return 0;
     inst->shared = shared;
     constructing = NULL;
     return 1;

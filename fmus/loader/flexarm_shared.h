@@ -42,4 +42,10 @@ typedef struct {
     void *restored_context;
 } flexarm_shared;
 
+/* Whether a block a slave hands its loader while it is constructed (flexarm_loader_attach) is one of
+ * this layout: present, of this size and version. */
+static inline int flexarm_shared_fits(const flexarm_shared *shared, size_t size) {
+    return shared && size == sizeof *shared && shared->version == FLEXARM_SHARED_VERSION;
+}
+
 #endif
