@@ -463,6 +463,12 @@ class _ImplicitRun:
 
     def restore(self, state: Dict[str, np.ndarray]) -> None:
         """Set back a `state` of this run (between two steps)."""
+        self._restore_python(state)
+        if self.native is not None:
+            self.native.load(state)
+
+    def _restore_python(self, state: Dict[str, np.ndarray]) -> None:
+        """`restore` of this class's own attributes (those the Python steps use)."""
         self.S, self.drift = state["S"].copy(), state["drift"].copy()
         *counts, self.largest_unconverged, due = state["counts"].tolist()
         (self.sweeps, self.sensitivity_sweeps, self.follower_steps, self.refreshes, self.switching_steps,
@@ -470,13 +476,11 @@ class _ImplicitRun:
         self.sensitivities_due = bool(due)
         for prefix, part in (("solver.", self.solver), ("predictor.", self.predictor)):
             part.restore({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})
-        if self.native is not None:
-            self.native.load(state)
 
     # -- statistics ----------------------------------------------------------------------------------
     def _outcome(self, status: str, t_end: float, message: str, steps: int) -> Outcome:
         if self.native is not None:     # the statistics are read from the C steps' state
-            self.restore(self.native.state())
+            self._restore_python(self.native.state())
         outcome = Outcome(status, time_label(t_end), message, steps, iteration=self._statistics(steps))
         if self.unconverged:
             outcome.warnings.append(f"implicit master: {self.unconverged} step(s) accepted without converging "
